@@ -1,0 +1,54 @@
+"""The ``dm-vo`` command: one sub-command per module ``apps/cmd_<name>.py``.
+
+Each command module defines ``register(subparsers)`` which adds its parser and sets ``func(args) -> int``.
+User errors (``DmVoError``, ``MatcherError``) print one line to stderr and exit non-zero, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+COMMANDS = ["run", "map", "relocalize", "match", "synth", "eval", "train", "bench"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="dm-vo", description="Visual odometry and relocalization with the DeepMatcher matcher."
+    )
+    from dm_vo import __version__
+
+    parser.add_argument("--version", action="version", version=f"dm-vo {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMANDS:
+        importlib.import_module(f"apps.cmd_{name}").register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    from dm_vo.errors import DmVoError
+    from matcher.errors import MatcherError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except DmVoError as e:
+        print(f"dm-vo {args.command}: error: {e}", file=sys.stderr)
+        return e.exit_code
+    except MatcherError as e:
+        print(f"dm-vo {args.command}: error: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"dm-vo {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,266 @@
+"""``map.db``: the SQLite map written by ``dm-vo run`` / ``dm-vo map`` and read by ``dm-vo relocalize``.
+
+Schema (version 1)::
+
+    meta(key TEXT PRIMARY KEY, value TEXT)
+        format='dm-vo-map', schema_version='1', created (ISO time), pose_source ('vo' | 'gt'),
+        matcher (name used to build it), descriptor_kind (global descriptor for retrieval), plus free keys
+    keyframes(id INTEGER PRIMARY KEY, timestamp REAL, pose BLOB  -- 16 float64, camera-to-world, row-major
+              fx, fy, cx, cy REAL, width, height INTEGER, dist TEXT  -- JSON list or NULL
+              image_jpeg BLOB    -- the keyframe image, JPEG
+              depth_png BLOB     -- uint16 PNG, millimetres, registered to the image (NULL if none)
+              descriptor BLOB    -- float32 global descriptor (NULL if none)
+              name TEXT)
+    keyframe_points(keyframe_id INTEGER, u REAL, v REAL, depth REAL)
+        sparse depth for monocular maps: pixel (u, v) of the keyframe image and its depth (metres or map
+        units) along the camera z axis, from triangulation against neighbouring keyframes.
+
+A map is written to a temporary file and renamed on ``close()``, so a failed run never leaves a
+half-written map. Readers open it read-only and reject foreign, corrupt or newer files with a clear error.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import sqlite3
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+import cv2
+import numpy as np
+
+from dm_vo.errors import DmVoError
+from dm_vo.types import Intrinsics
+
+FORMAT_NAME = "dm-vo-map"
+SCHEMA_VERSION = 1
+
+_SCHEMA = """
+CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE keyframes (
+    id INTEGER PRIMARY KEY,
+    timestamp REAL NOT NULL,
+    pose BLOB NOT NULL,
+    fx REAL NOT NULL, fy REAL NOT NULL, cx REAL NOT NULL, cy REAL NOT NULL,
+    width INTEGER NOT NULL, height INTEGER NOT NULL,
+    dist TEXT,
+    image_jpeg BLOB NOT NULL,
+    depth_png BLOB,
+    descriptor BLOB,
+    name TEXT
+);
+CREATE TABLE keyframe_points (
+    keyframe_id INTEGER NOT NULL REFERENCES keyframes(id),
+    u REAL NOT NULL, v REAL NOT NULL, depth REAL NOT NULL
+);
+CREATE INDEX keyframe_points_kf ON keyframe_points(keyframe_id);
+"""
+
+
+@dataclass
+class Keyframe:
+    id: int
+    timestamp: float
+    pose: np.ndarray  # 4x4 camera-to-world
+    intrinsics: Intrinsics
+    image: np.ndarray  # decoded JPEG (grayscale or BGR, as stored)
+    depth: np.ndarray | None  # float32 metres
+    descriptor: np.ndarray | None
+    name: str = ""
+
+
+def encode_depth_png(depth_m: np.ndarray) -> bytes:
+    mm = np.clip(np.nan_to_num(depth_m) * 1000.0 + 0.5, 0, 65535).astype(np.uint16)
+    ok, buf = cv2.imencode(".png", mm)
+    if not ok:
+        raise DmVoError("map.db: could not encode a depth map as PNG")
+    return buf.tobytes()
+
+
+def decode_depth_png(data: bytes) -> np.ndarray:
+    mm = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    return mm.astype(np.float32) / 1000.0
+
+
+class MapWriter:
+    """Writes a new map. Use as a context manager; the file appears only when the block succeeds."""
+
+    def __init__(self, path: str | os.PathLike, meta: dict[str, str] | None = None, jpeg_quality: int = 90):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent)
+        os.close(fd)
+        self._tmp = Path(tmp)
+        self._tmp.unlink()
+        self._db = sqlite3.connect(self._tmp)
+        self._db.executescript(_SCHEMA)
+        self.jpeg_quality = jpeg_quality
+        base = {
+            "format": FORMAT_NAME,
+            "schema_version": str(SCHEMA_VERSION),
+            "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        }
+        base.update({k: str(v) for k, v in (meta or {}).items()})
+        self._db.executemany("INSERT INTO meta VALUES (?, ?)", base.items())
+        self._closed = False
+
+    def set_meta(self, key: str, value) -> None:
+        self._db.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)", (key, str(value)))
+
+    def add_keyframe(
+        self,
+        kf_id: int,
+        timestamp: float,
+        pose: np.ndarray,
+        intrinsics: Intrinsics,
+        image: np.ndarray,
+        depth: np.ndarray | None = None,
+        descriptor: np.ndarray | None = None,
+        name: str = "",
+    ) -> None:
+        ok, jpg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
+        if not ok:
+            raise DmVoError(f"map.db: could not encode keyframe {kf_id} as JPEG")
+        self._db.execute(
+            "INSERT OR REPLACE INTO keyframes VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
+            (
+                int(kf_id),
+                float(timestamp),
+                np.asarray(pose, np.float64).reshape(16).tobytes(),
+                intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy,
+                intrinsics.width, intrinsics.height,
+                None if intrinsics.dist is None else json.dumps(list(intrinsics.dist)),
+                jpg.tobytes(),
+                None if depth is None else encode_depth_png(depth),
+                None if descriptor is None else np.asarray(descriptor, np.float32).tobytes(),
+                name,
+            ),
+        )
+
+    def update_pose(self, kf_id: int, pose: np.ndarray) -> None:
+        self._db.execute(
+            "UPDATE keyframes SET pose=? WHERE id=?", (np.asarray(pose, np.float64).reshape(16).tobytes(), int(kf_id))
+        )
+
+    def add_points(self, kf_id: int, uv: np.ndarray, depth: np.ndarray) -> None:
+        rows = [(int(kf_id), float(u), float(v), float(d)) for (u, v), d in zip(np.asarray(uv), np.asarray(depth))]
+        self._db.executemany("INSERT INTO keyframe_points VALUES (?,?,?,?)", rows)
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._db.commit()
+        self._db.close()
+        os.replace(self._tmp, self.path)
+        self._closed = True
+
+    def abort(self) -> None:
+        if self._closed:
+            return
+        self._db.close()
+        self._tmp.unlink(missing_ok=True)
+        self._closed = True
+
+    def __enter__(self) -> "MapWriter":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+
+class MapReader:
+    """Read-only access to a map; never modifies the file."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise DmVoError(f"{self.path}: no such map file; build one with 'dm-vo run' or 'dm-vo map'")
+        try:
+            self._db = sqlite3.connect(f"file:{self.path.resolve()}?mode=ro", uri=True)
+            rows = self._db.execute("SELECT key, value FROM meta").fetchall()
+        except sqlite3.DatabaseError:
+            raise DmVoError(f"{self.path}: not a dm-vo map (not an SQLite database or corrupt); rebuild it with 'dm-vo map'") from None
+        self.meta = dict(rows)
+        if self.meta.get("format") != FORMAT_NAME:
+            raise DmVoError(f"{self.path}: SQLite file is not a dm-vo map (no format={FORMAT_NAME}); pass a map.db written by dm-vo")
+        try:
+            version = int(self.meta.get("schema_version", ""))
+        except ValueError:
+            raise DmVoError(f"{self.path}: map has an unreadable schema version; rebuild it") from None
+        if version > SCHEMA_VERSION:
+            raise DmVoError(f"{self.path}: map schema version {version} is newer than this dm-vo ({SCHEMA_VERSION}); upgrade dm-vo")
+        try:
+            self._db.execute("SELECT id FROM keyframes LIMIT 1").fetchall()
+        except sqlite3.DatabaseError:
+            raise DmVoError(f"{self.path}: map is corrupt (keyframes table unreadable); rebuild it") from None
+
+    def __len__(self) -> int:
+        return int(self._db.execute("SELECT COUNT(*) FROM keyframes").fetchone()[0])
+
+    def keyframe_ids(self) -> list[int]:
+        return [r[0] for r in self._db.execute("SELECT id FROM keyframes ORDER BY id")]
+
+    def descriptors(self) -> tuple[list[int], np.ndarray | None]:
+        """All keyframe ids with a global descriptor, and the descriptors stacked [M,D] (None if there are none)."""
+        ids, descs = [], []
+        for kf_id, blob in self._db.execute("SELECT id, descriptor FROM keyframes WHERE descriptor IS NOT NULL ORDER BY id"):
+            ids.append(kf_id)
+            descs.append(np.frombuffer(blob, np.float32))
+        return ids, (np.stack(descs) if descs else None)
+
+    def poses(self) -> dict[int, np.ndarray]:
+        return {
+            kf_id: np.frombuffer(blob, np.float64).reshape(4, 4).copy()
+            for kf_id, blob in self._db.execute("SELECT id, pose FROM keyframes")
+        }
+
+    def keyframe(self, kf_id: int) -> Keyframe:
+        row = self._db.execute(
+            "SELECT id, timestamp, pose, fx, fy, cx, cy, width, height, dist, image_jpeg, depth_png, descriptor, name "
+            "FROM keyframes WHERE id=?",
+            (int(kf_id),),
+        ).fetchone()
+        if row is None:
+            raise DmVoError(f"{self.path}: no keyframe {kf_id} in the map")
+        kid, ts, pose, fx, fy, cx, cy, w, h, dist, jpg, dpng, desc, name = row
+        image = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_UNCHANGED)
+        if image is None:
+            raise DmVoError(f"{self.path}: keyframe {kf_id} image is corrupt; rebuild the map")
+        return Keyframe(
+            id=kid,
+            timestamp=ts,
+            pose=np.frombuffer(pose, np.float64).reshape(4, 4).copy(),
+            intrinsics=Intrinsics(fx, fy, cx, cy, w, h, None if dist is None else tuple(json.loads(dist))),
+            image=image,
+            depth=None if dpng is None else decode_depth_png(dpng),
+            descriptor=None if desc is None else np.frombuffer(desc, np.float32).copy(),
+            name=name or "",
+        )
+
+    def keyframes(self) -> Iterator[Keyframe]:
+        for kf_id in self.keyframe_ids():
+            yield self.keyframe(kf_id)
+
+    def points(self, kf_id: int) -> tuple[np.ndarray, np.ndarray]:
+        """Sparse (u, v) [P,2] and depth [P] stored for a keyframe (empty arrays if none)."""
+        rows = self._db.execute("SELECT u, v, depth FROM keyframe_points WHERE keyframe_id=?", (int(kf_id),)).fetchall()
+        if not rows:
+            return np.zeros((0, 2)), np.zeros((0,))
+        a = np.asarray(rows, dtype=np.float64)
+        return a[:, :2], a[:, 2]
+
+    def close(self) -> None:
+        self._db.close()
+
+    def __enter__(self) -> "MapReader":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

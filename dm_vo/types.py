@@ -1,0 +1,59 @@
+"""Data types shared by every layer of dm-vo."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics for an image of ``width`` x ``height`` pixels, with optional OpenCV distortion.
+
+    Pixel centres are at integer coordinates (OpenCV convention).
+    """
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+    dist: tuple[float, ...] | None = None  # OpenCV (k1, k2, p1, p2[, k3, ...]); None means undistorted
+
+    @property
+    def K(self) -> np.ndarray:
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @classmethod
+    def from_K(cls, K: np.ndarray, width: int, height: int, dist=None) -> "Intrinsics":
+        K = np.asarray(K, dtype=float)
+        d = None if dist is None or not np.any(np.asarray(dist)) else tuple(float(v) for v in np.ravel(dist))
+        return cls(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), int(width), int(height), d)
+
+    def scaled(self, width: int, height: int) -> "Intrinsics":
+        """Intrinsics of the same camera resized to ``width`` x ``height`` (pixel-centre convention)."""
+        sx, sy = width / self.width, height / self.height
+        return Intrinsics(
+            self.fx * sx, self.fy * sy, (self.cx + 0.5) * sx - 0.5, (self.cy + 0.5) * sy - 0.5, width, height, self.dist
+        )
+
+
+@dataclass
+class Frame:
+    """One camera frame from any source.
+
+    image: uint8, [H,W] grayscale or [H,W,3] BGR. depth: float32 metres [H',W'] (0 = invalid), registered to
+    the colour camera (it may have another resolution; scale pixel coordinates accordingly).
+    gt_pose: 4x4 camera-to-world ground truth when the source has it.
+    """
+
+    index: int
+    timestamp: float  # seconds
+    image: np.ndarray
+    intrinsics: Intrinsics
+    depth: np.ndarray | None = None
+    gt_pose: np.ndarray | None = None
+    name: str = ""  # file name or message id, for error messages and logs
+    meta: dict = field(default_factory=dict)
