@@ -57,3 +57,19 @@ class Frame:
     gt_pose: np.ndarray | None = None
     name: str = ""  # file name or message id, for error messages and logs
     meta: dict = field(default_factory=dict)
+
+
+@dataclass
+class LoopConstraint:
+    """A verified relative pose between two keyframes, proposed by loop closure / relocalization.
+
+    T_ij maps keyframe j's camera frame into keyframe i's (pose_j = pose_i @ T_ij, camera-to-world).
+    sigma_rot (rad) and sigma_trans (map units) set the factor's noise before the robust kernel.
+    """
+
+    kf_i: int
+    kf_j: int
+    T_ij: np.ndarray
+    sigma_rot: float = 0.02
+    sigma_trans: float = 0.05
+    inliers: int = 0
