@@ -61,3 +61,107 @@ def read_tum(path: str | os.PathLike) -> Trajectory:
     if not ts:
         raise DmVoError(f"{path}: no poses found; the file is empty")
     return Trajectory(np.array(ts), np.stack(poses))
+
+
+# --- KITTI / EuRoC readers and format detection (evaluation) -------------------------------------------------
+
+TRAJECTORY_FORMATS = ("tum", "kitti", "euroc")
+
+
+def _numeric_rows(path: Path, delim: str | None, what: str) -> list[tuple[int, list[float]]]:
+    rows = []
+    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        parts = [p for p in (line.split(delim) if delim else line.split())]
+        parts = [p.strip() for p in parts if p.strip()]
+        try:
+            rows.append((lineno, [float(x) for x in parts]))
+        except ValueError:
+            raise DmVoError(f"{path}:{lineno}: non-numeric value; is this a {what} file?") from None
+    return rows
+
+
+def read_kitti(path: str | os.PathLike, timestamps: np.ndarray | None = None) -> Trajectory:
+    """KITTI odometry poses: 12 values a line (row-major 3x4 [R|t]), no timestamps.
+
+    Timestamps are the line index (0, 1, 2, ...) unless ``timestamps`` (e.g. KITTI ``times.txt``) is given.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DmVoError(f"{path}: no such trajectory file; check the path")
+    poses = []
+    for lineno, v in _numeric_rows(path, None, "KITTI"):
+        if len(v) != 12:
+            raise DmVoError(f"{path}:{lineno}: expected 12 values (3x4 pose, row-major), got {len(v)}; is this a KITTI file?")
+        T = np.eye(4)
+        T[:3, :4] = np.array(v).reshape(3, 4)
+        poses.append(T)
+    if not poses:
+        raise DmVoError(f"{path}: no poses found; the file is empty")
+    if timestamps is None:
+        ts = np.arange(len(poses), dtype=float)
+    else:
+        ts = np.asarray(timestamps, dtype=float).reshape(-1)
+        if ts.shape[0] != len(poses):
+            raise DmVoError(f"{path}: {len(poses)} poses but {ts.shape[0]} timestamps; pass the matching times file")
+    return Trajectory(ts, np.stack(poses))
+
+
+def read_euroc_csv(path: str | os.PathLike) -> Trajectory:
+    """EuRoC ground truth CSV: ``t_ns, px, py, pz, qw, qx, qy, qz, ...`` (comma separated, nanoseconds)."""
+    path = Path(path)
+    if not path.is_file():
+        raise DmVoError(f"{path}: no such trajectory file; check the path")
+    ts, poses = [], []
+    for lineno, v in _numeric_rows(path, ",", "EuRoC CSV"):
+        if len(v) < 8:
+            raise DmVoError(f"{path}:{lineno}: expected at least 8 comma-separated values 't_ns,px,py,pz,qw,qx,qy,qz'; "
+                            "is this a EuRoC CSV file?")
+        ts.append(v[0] / 1e9)
+        q_xyzw = np.array([v[5], v[6], v[7], v[4]])
+        poses.append(make_pose(quat_to_rot(q_xyzw), np.array(v[1:4])))
+    if not ts:
+        raise DmVoError(f"{path}: no poses found; the file is empty")
+    return Trajectory(np.array(ts), np.stack(poses))
+
+
+def detect_format(path: str | os.PathLike) -> str:
+    """Guess 'tum', 'kitti' or 'euroc' from the first data line (comma-separated and >= 8 columns: EuRoC)."""
+    path = Path(path)
+    if not path.is_file():
+        raise DmVoError(f"{path}: no such trajectory file; check the path")
+    with path.open() as f:
+        for line in f:
+            s = line.strip()
+            if not s or s.startswith("#"):
+                continue
+            if "," in s and len([p for p in s.split(",") if p.strip()]) >= 8:
+                return "euroc"
+            n = len(s.split())
+            if n == 8:
+                return "tum"
+            if n == 12:
+                return "kitti"
+            raise DmVoError(f"{path}: cannot tell the trajectory format from a line with {n} columns; "
+                            "pass the format explicitly (tum, kitti or euroc)")
+    raise DmVoError(f"{path}: no poses found; the file is empty")
+
+
+def read_trajectory(path: str | os.PathLike, fmt: str = "auto") -> Trajectory:
+    """Read a TUM, KITTI or EuRoC CSV trajectory; ``fmt='auto'`` detects the format from the content."""
+    fmt = detect_format(path) if fmt == "auto" else fmt
+    if fmt == "tum":
+        return read_tum(path)
+    if fmt == "kitti":
+        return read_kitti(path)
+    if fmt == "euroc":
+        return read_euroc_csv(path)
+    raise DmVoError(f"{path}: unknown trajectory format '{fmt}'; use tum, kitti, euroc or auto")
+
+
+def write_kitti(path: str | os.PathLike, traj: Trajectory) -> None:
+    """KITTI poses file (12 values a line), written atomically; timestamps are dropped."""
+    lines = [" ".join(f"{x:.9e}" for x in T[:3, :4].reshape(-1)) for T in traj.poses]
+    write_text_atomic(path, "\n".join(lines) + ("\n" if lines else ""))

@@ -1,0 +1,220 @@
+"""``dm-vo eval ate|rpe|pairs|scannet``: trajectory error, matcher pose AUC, and ScanNet end to end."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+from dm_vo.errors import DmVoError
+
+FORMATS = ("auto", "tum", "kitti", "euroc")
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("eval", help="evaluate trajectories (ATE/RPE), matchers (pairs) or ScanNet end to end",
+                              description=__doc__)
+    sub = p.add_subparsers(dest="eval_command", metavar="WHAT")
+    p.set_defaults(func=lambda a: (p.print_help(), 2)[1])
+
+    def traj_args(q, default_align: str):
+        q.add_argument("gt", help="ground-truth trajectory (TUM, KITTI or EuRoC CSV)")
+        q.add_argument("est", help="estimated trajectory (TUM, KITTI or EuRoC CSV)")
+        q.add_argument("--gt-format", choices=FORMATS, default="auto")
+        q.add_argument("--est-format", choices=FORMATS, default="auto")
+        q.add_argument("--align", choices=("se3", "sim3", "scale", "none"), default=default_align,
+                       help=f"Umeyama alignment of the estimate onto GT (default {default_align})")
+        q.add_argument("--n-align", type=int, default=-1, help="align on the first N poses only (-1: all)")
+        q.add_argument("--relation", choices=("trans", "angle_deg", "angle_rad", "full", "rot_part"), default="trans",
+                       help="pose relation (default: translation part, metres)")
+        q.add_argument("--max-diff", type=float, default=0.01, help="max timestamp difference for association [s]")
+        q.add_argument("--offset", type=float, default=0.0, help="time offset added to the estimate's stamps [s]")
+        q.add_argument("--out", help="directory for metrics.json and plots (PNG)")
+        q.add_argument("--json", action="store_true", help="print the result as JSON")
+
+    a = sub.add_parser("ate", help="absolute trajectory error (evo_ape semantics)")
+    traj_args(a, "se3")
+    a.set_defaults(func=_cmd_traj, metric="ape")
+
+    r = sub.add_parser("rpe", help="relative pose error (evo_rpe semantics)")
+    traj_args(r, "none")
+    r.add_argument("--delta", type=float, default=1.0, help="pair distance (default 1)")
+    r.add_argument("--delta-unit", choices=("frames", "m", "deg", "rad"), default="frames")
+    r.add_argument("--all-pairs", action="store_true", help="every start pose instead of consecutive pairs")
+    r.add_argument("--rel-tol", type=float, default=0.1, help="relative delta tolerance in all-pairs mode")
+    r.set_defaults(func=_cmd_traj, metric="rpe")
+
+    q = sub.add_parser("pairs", help="relative pose AUC on a pairs file (ScanNet-1500 protocol)")
+    q.add_argument("--pairs", required=True, help="pairs file: name0 name1 rot0 rot1 K0 K1 T_0to1")
+    q.add_argument("--images", required=True, help="directory the image names are relative to")
+    q.add_argument("--matcher", default="sift", help="sift | orb | xfeat | deepmatcher (default sift)")
+    q.add_argument("--matcher-option", action="append", default=[], metavar="KEY=VALUE",
+                   help="matcher option, e.g. n_features=4000 (repeatable)")
+    q.add_argument("--resize", nargs=2, type=int, default=[640, 480], metavar=("W", "H"))
+    q.add_argument("--ransac-px", type=float, default=0.5, help="RANSAC threshold in pixels (default 0.5)")
+    q.add_argument("--depth", action="store_true", help="use depth PNGs beside the images for the matching score")
+    q.add_argument("--depth-dir", help="directory of depth PNGs (implies --depth)")
+    q.add_argument("--max-pairs", type=int, help="evaluate only the first N pairs")
+    q.add_argument("--out", help="directory for results.json, auc_curve.png and visualisations")
+    q.add_argument("--viz", type=int, default=0, metavar="N", help="draw matches of the first N pairs (needs --out)")
+    q.set_defaults(func=_cmd_pairs)
+
+    s = sub.add_parser("scannet", help="run dm-vo on ScanNet scenes and report ATE/RPE, tracking rate, fps")
+    s.add_argument("--scans", required=True, help="ScanNet export directory containing one folder per scene")
+    s.add_argument("--scenes", required=True, help="comma-separated scene names, a file with one a line, or 'all'")
+    s.add_argument("--out", required=True, help="output directory (per-scene runs, plots, report.md/csv/json)")
+    s.add_argument("--matcher", default="deepmatcher")
+    s.add_argument("--step", type=int, default=1, help="use every N-th frame (frame subsampling)")
+    s.add_argument("--max-frames", type=int, help="at most N frames per scene (after --step)")
+    s.add_argument("--fps", type=float, default=30.0, help="frame rate used to stamp ScanNet frames (default 30)")
+    s.add_argument("--align", choices=("se3", "sim3", "scale", "none"), default="se3")
+    s.add_argument("--rpe-delta", type=float, default=1.0)
+    s.add_argument("--rpe-unit", choices=("frames", "m", "deg", "rad"), default="frames")
+    s.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 2) // 2),
+                   help="scenes run in parallel on a local process pool (default: half the CPUs)")
+    s.add_argument("--ray", metavar="ADDRESS", help="run scenes as Ray tasks: 'local', 'auto' or ray://host:port")
+    s.add_argument("--timeout", type=float, help="seconds per scene before its run is killed")
+    s.add_argument("--run-arg", action="append", default=[], metavar="ARG",
+                   help="extra argument passed to `dm-vo run` (repeatable, e.g. --run-arg=--config --run-arg=vo.yaml)")
+    s.add_argument("--no-plots", action="store_true")
+    s.set_defaults(func=_cmd_scannet)
+
+
+def _load(path: str, fmt: str):
+    from dm_vo.trajectory_io import detect_format, read_trajectory
+
+    fmt = detect_format(path) if fmt == "auto" else fmt
+    return read_trajectory(path, fmt), fmt
+
+
+def _print_stats(title: str, info: dict, stats: dict) -> None:
+    print(title)
+    print("  " + ", ".join(f"{k}={v}" for k, v in info.items()))
+    for k in ("max", "mean", "median", "min", "rmse", "sse", "std"):
+        print(f"  {k:>7s}  {stats[k]:.6f}")
+
+
+def _cmd_traj(args) -> int:
+    from dm_vo.atomic import write_text_atomic
+    from dm_vo.eval.trajectory_metrics import evaluate_ape, evaluate_rpe
+
+    gt, gfmt = _load(args.gt, args.gt_format)
+    est, efmt = _load(args.est, args.est_format)
+    sync = not (gfmt == "kitti" and efmt == "kitti")
+    if args.metric == "ape":
+        res = evaluate_ape(gt, est, args.align, args.relation, sync, args.max_diff, args.offset, args.n_align)
+        title = f"APE w.r.t. {args.relation} ({args.align} alignment)"
+    else:
+        res = evaluate_rpe(gt, est, args.delta, args.delta_unit, args.align, args.relation, args.all_pairs, sync,
+                           args.max_diff, args.offset, args.rel_tol, args.n_align)
+        title = (f"RPE w.r.t. {args.relation} for delta = {args.delta:g} ({args.delta_unit}) using "
+                 f"{'all' if args.all_pairs else 'consecutive'} pairs ({args.align} alignment)")
+    payload = {"title": title, "gt": args.gt, "est": args.est, "gt_format": gfmt, "est_format": efmt,
+               "info": res.info, "stats": res.stats, "scale": res.scale, "alignment": res.alignment.tolist()}
+    if args.json:
+        print(json.dumps(payload, indent=2))
+    else:
+        _print_stats(title, {"pairs": len(res.errors), "scale": f"{res.scale:.6f}"}, res.stats)
+    if args.out:
+        from dm_vo.viz.plots import plot_error_over_time, plot_trajectories
+
+        out = Path(args.out)
+        unit = "deg" if args.relation == "angle_deg" else ("rad" if args.relation == "angle_rad" else "m")
+        payload["errors"] = res.errors.tolist()
+        payload["timestamps"] = res.timestamps.tolist()
+        write_text_atomic(out / f"{args.metric}.json", json.dumps(payload, indent=2))
+        plot_trajectories(out / "trajectories.png", res.ref.positions, res.est.positions, title=title)
+        plot_error_over_time(out / f"{args.metric}_over_time.png", res.timestamps, res.errors, res.stats,
+                             f"{args.metric.upper()} [{unit}]", title)
+        if not args.json:
+            print(f"wrote {out}/{args.metric}.json, trajectories.png, {args.metric}_over_time.png")
+    return 0
+
+
+def _parse_options(items: list[str]) -> dict:
+    import yaml
+
+    opts = {}
+    for it in items:
+        if "=" not in it:
+            raise DmVoError(f"--matcher-option {it}: expected KEY=VALUE, e.g. n_features=4000")
+        k, v = it.split("=", 1)
+        opts[k.strip()] = yaml.safe_load(v)
+    return opts
+
+
+def _match_drawer():
+    """The network engineer's match drawing function, if that module exists (else None: viz is skipped)."""
+    try:
+        from dm_vo.viz import draw_matches as dm
+    except ImportError:
+        return None
+    return getattr(dm, "draw_matches", None)
+
+
+def _cmd_pairs(args) -> int:
+    from dm_vo.atomic import write_text_atomic
+    from dm_vo.eval.pairs import evaluate_pairs, format_table
+    from dm_vo.matchers import create_matcher
+
+    matcher = create_matcher(args.matcher, **_parse_options(args.matcher_option))
+    out = Path(args.out) if args.out else None
+    on_pair = None
+    if args.viz > 0:
+        if out is None:
+            raise DmVoError("--viz needs --out DIR to write the images into")
+        draw = _match_drawer()
+        if draw is None:
+            print("note: dm_vo.viz.draw_matches is not available yet; skipping match visualisations")
+        else:
+            import cv2
+
+            from dm_vo.atomic import write_bytes_atomic
+
+            def on_pair(i, spec, img0, img1, m, res):
+                if i >= args.viz:
+                    return
+                canvas = draw(img0, img1, m.kpts0, m.kpts1, m.confidence)
+                ok, buf = cv2.imencode(".png", canvas)
+                if not ok:
+                    raise DmVoError(f"{out / 'viz'}: cannot encode the match image of pair {i}")
+                name = f"pair_{i:03d}_{Path(spec.name0).stem}_{Path(spec.name1).stem}.png"
+                write_bytes_atomic(out / "viz" / name, buf.tobytes())
+
+    res = evaluate_pairs(matcher, args.pairs, args.images, resize=tuple(args.resize), ransac_thresh_px=args.ransac_px,
+                         depth_dir=args.depth_dir, use_depth=args.depth, max_pairs=args.max_pairs, on_pair=on_pair)
+    print(format_table(res["summary"], args.matcher))
+    if res["summary"]["matching_score"] is None:
+        print("(matching score needs depth: --depth / --depth-dir; precision is epipolar, < 5e-4 normalised)")
+    if out is not None:
+        from dm_vo.viz.plots import plot_auc_curves
+
+        payload = {k: v for k, v in res.items() if k != "errors"}
+        write_text_atomic(out / "results.json", json.dumps(payload, indent=2))
+        plot_auc_curves(out / "auc_curve.png", {args.matcher: res["errors"]})
+        print(f"wrote {out}/results.json and {out}/auc_curve.png")
+    return 0
+
+
+def _cmd_scannet(args) -> int:
+    from dm_vo.eval.scannet_e2e import make_jobs, parse_scene_list, run_scenes, write_reports
+
+    scenes = parse_scene_list(args.scenes, args.scans)
+    if args.step < 1:
+        raise DmVoError(f"--step {args.step}: must be >= 1")
+    jobs = make_jobs(args.scans, scenes, args.out, matcher=args.matcher, step=args.step, max_frames=args.max_frames,
+                     fps=args.fps, extra_args=list(args.run_arg), timeout_s=args.timeout, align=args.align,
+                     rpe_delta=args.rpe_delta, rpe_unit=args.rpe_unit, plots=not args.no_plots)
+    results = run_scenes(jobs, workers=args.workers, ray_address=args.ray)
+    config = {"matcher": args.matcher, "step": args.step, "max_frames": args.max_frames, "align": args.align,
+              "rpe": f"{args.rpe_delta:g} {args.rpe_unit}", "parallel": f"ray {args.ray}" if args.ray else
+              f"{args.workers} local workers"}
+    paths = write_reports(results, args.out, config)
+    print(paths["md"].read_text())
+    n_fail = sum(r["status"] != "ok" for r in results)
+    for r in results:
+        if r["status"] != "ok":
+            print(f"{r['scene']}: failed: {r['error']}")
+    print(f"wrote {paths['md']}, {paths['csv']}, {paths['json']}")
+    return 1 if n_fail == len(results) else 0

@@ -1,0 +1,44 @@
+"""``dm-vo train``: train DeepMatcher from a ``configs/train_*.yaml`` (CPU, GPU, or torchrun multi-GPU/-node)."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "train",
+        help="train the DeepMatcher network",
+        description="Train DeepMatcher (coarse + fine losses) with checkpoints every few minutes and exact resume. "
+        "Multi-GPU / multi-node: torchrun --nproc_per_node N -m apps.cli train --config ...",
+    )
+    p.add_argument("--config", required=True, help="training config YAML (e.g. configs/train_cpu.yaml)")
+    p.add_argument("--out", default=None, help="run directory (default runs/<config name>)")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt (exact resume)")
+    p.add_argument("--max-steps", type=int, default=None, help="stop at this global step (default optim.total_steps)")
+    p.add_argument("--time-budget", type=float, default=None, metavar="MIN", help="stop after this many minutes")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config value, e.g. --set data.batch_size=2 (repeatable)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from matcher.train import ddp
+    from matcher.train.config import load_train_config, parse_set
+    from matcher.train.trainer import Trainer
+
+    cfg = load_train_config(args.config, parse_set(args.set))
+    out = Path(args.out) if args.out else Path("runs") / Path(args.config).stem
+    ddp.init_from_env()
+    try:
+        tr = Trainer(cfg, out, resume=args.resume)
+        tr.log(f"model {cfg.model.preset}: {sum(p.numel() for p in tr.model.parameters()) / 1e6:.2f} M params on "
+               f"{tr.device}, world size {tr.world}, start step {tr.step}")
+        res = tr.fit(max_steps=args.max_steps, time_budget_min=args.time_budget)
+        if res:
+            tr.log(f"last validation score {res.get('score', 0):.4f}; best {tr.best_score:.4f} at step {tr.best_step}")
+    finally:
+        ddp.cleanup()
+    return 0

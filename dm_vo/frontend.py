@@ -1,0 +1,532 @@
+"""Keyframe tracking: the VO loop from frames to a keyframe pose graph (no file I/O).
+
+Every frame is matched against the current keyframe, whose features are extracted once and cached; the
+relative pose comes from the confidence-weighted essential matrix, then PnP against the keyframe's 3-D
+structure fixes the translation: dense depth when the source has it (metric), sparse triangulated points
+otherwise (monocular: map scale, propagated from keyframe pair to keyframe pair). New keyframes are linked
+to the previous keyframe and to a few recent ones in a GTSAM pose graph; loop closures from an optional
+``loop_detector`` enter the same graph.
+
+Tracking loss is handled without stopping: blank or blurred frames are skipped, a frame that cannot be
+tracked counts as lost, and after ``max_lost_frames`` losses a new segment starts (weakly linked to the last
+keyframe, so the graph stays connected); its keyframes keep trying to reconnect to the old segment.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Protocol
+
+import cv2
+import numpy as np
+
+from dm_vo.geometry.pnp import PnPConfig, solve_pnp
+from dm_vo.geometry.scale import SparseDepth, backproject, depth_at, scale_from_known_depth
+from dm_vo.geometry.triangulate import triangulate
+from dm_vo.geometry.two_view import TwoViewConfig, TwoViewResult, estimate_relative_pose, normalize_points
+from dm_vo.graph import GraphConfig, PoseGraph, sigmas_from_inliers
+from dm_vo.matchers.base import Matcher, Matches
+from dm_vo.transforms import invert_pose, make_pose, rotation_angle_deg
+from dm_vo.types import Frame, LoopConstraint
+
+
+@dataclass
+class FrontendConfig:
+    """Keyframe policy and tracking-loss settings (``configs/vo.yaml`` section ``frontend``)."""
+
+    recent_keyframes: int = 2  # older keyframes a new keyframe is also linked to (and tracking falls back to)
+    kf_min_inliers: int = 100  # tracked inliers below this: the frame becomes a keyframe
+    kf_inlier_ratio: float = 0.5  # ... or below this fraction of the keyframe's first tracking
+    kf_parallax_deg: float = 4.0  # ... or median rotation-compensated parallax above this
+    kf_rotation_deg: float = 12.0  # ... or rotation from the keyframe above this
+    kf_translation_ratio: float = 0.12  # ... or translation above this fraction of the median scene depth
+    min_track_inliers: int = 20  # fewer: the frame is not tracked
+    max_lost_frames: int = 3  # consecutive untracked frames before a new segment starts
+    blank_std: float = 3.0  # grey-level standard deviation below this: blank frame, skipped
+    blur_ratio: float = 0.1  # Laplacian variance below this fraction of the running median: blurred, skipped
+    use_depth: bool = True  # use the source's depth when it has some (metric scale)
+    depth_min: float = 0.05
+    depth_max: float = 50.0
+    mono_init_parallax_deg: float = 2.0  # monocular initialisation needs this much parallax
+    mono_init_max_frames: int = 60  # restart initialisation from the current frame after this many tries
+    mono_init_baseline: float = 1.0  # map units of the first keyframe baseline
+    mono_min_tri_angle_deg: float = 0.7
+    assoc_radius_px: float = 1.5  # sparse depth lookup radius (detector-free matchers move keypoints)
+    min_structure_points: int = 20  # a monocular keyframe needs this many 3-D points
+
+
+@dataclass
+class _Keyframe:
+    id: int
+    frame_index: int
+    timestamp: float
+    frame: Frame
+    feats: Any
+    segment: int
+    depth: np.ndarray | None = None  # dense metric depth
+    sparse: SparseDepth | None = None  # sparse map-scale depth (monocular)
+    first_inliers: int = 0
+    median_depth: float = 1.0
+
+
+@dataclass
+class _Relative:
+    """Relative pose of a frame w.r.t. a keyframe: T_kc = pose of the frame in the keyframe's camera frame."""
+
+    T_kc: np.ndarray
+    num_inliers: int
+    rms_px: float
+    two_view: TwoViewResult
+    matches: Matches
+    inliers: np.ndarray  # over matches
+    method: str  # pnp | ratio | rotation
+
+
+@dataclass
+class KeyframeEvent:
+    """A new keyframe: id, its frame, the pose estimate now, and sparse points (monocular) for the map."""
+
+    kf_id: int
+    frame: Frame
+    pose: np.ndarray
+    points_uv: np.ndarray | None = None
+    points_depth: np.ndarray | None = None
+
+
+@dataclass
+class FrameResult:
+    index: int
+    timestamp: float
+    status: str  # keyframe | tracked | pending (monocular initialisation) | lost | skipped
+    pose: np.ndarray | None = None  # camera-to-world estimate at this time
+    kf_id: int | None = None
+    matches: Matches | None = None  # against the keyframe it was tracked to
+    inliers: np.ndarray | None = None
+    reason: str = ""
+    keyframes: list[KeyframeEvent] = field(default_factory=list)
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class VOTrajectory:
+    """Final result: poses of every tracked frame and keyframe after the last optimisation."""
+
+    frame_indices: list[int]
+    timestamps: np.ndarray
+    poses: np.ndarray  # [N,4,4]
+    kf_ids: list[int]
+    kf_timestamps: np.ndarray
+    kf_poses: np.ndarray
+    gt_poses: list[np.ndarray | None]
+
+
+class LoopDetector(Protocol):
+    def propose(self, kf_id: int, frame: Frame, feats: Any) -> list[LoopConstraint]: ...
+
+
+class Frontend:
+    """The VO loop: ``process(frame)`` for each frame, ``finish()`` for the optimised trajectory."""
+
+    def __init__(
+        self,
+        matcher: Matcher,
+        config: FrontendConfig | None = None,
+        two_view: TwoViewConfig | None = None,
+        pnp: PnPConfig | None = None,
+        graph: GraphConfig | None = None,
+        loop_detector: LoopDetector | None = None,
+    ):
+        self.matcher = matcher
+        self.cfg = config or FrontendConfig()
+        self.tv_cfg = two_view or TwoViewConfig()
+        self.pnp_cfg = pnp or PnPConfig()
+        self.graph = PoseGraph(graph)
+        self.loop_detector = loop_detector
+        self._kfs: dict[int, _Keyframe] = {}  # feature cache: current + recent keyframes (+ last of the old segment)
+        self._kf_order: list[int] = []
+        self._kf_times: dict[int, float] = {}
+        self._next_kf = 0
+        self._current: _Keyframe | None = None
+        self._segment = 0
+        self._prev_segment_kf: _Keyframe | None = None
+        self._records: list[tuple[int, float, int, np.ndarray, np.ndarray | None]] = []  # idx, t, kf, T_kc, gt
+        self._lost = 0
+        self._last_pose = np.eye(4)
+        self._kf_baselines: list[float] = []
+        self._blur_hist: list[float] = []
+        self._init: dict | None = None  # monocular initialisation state
+        self.mono: bool | None = None
+        self.stats = {"frames": 0, "tracked": 0, "skipped": 0, "lost_frames": 0, "tracking_losses": 0,
+                      "segments": 0, "reconnections": 0, "loop_closures": 0, "rotation_only": 0}
+        self.timings = {"matcher": 0.0, "geometry": 0.0, "graph": 0.0}
+
+    # ----- per-frame entry point -------------------------------------------------------------------
+    def process(self, frame: Frame) -> FrameResult:
+        self.stats["frames"] += 1
+        t0 = {k: v for k, v in self.timings.items()}
+        res = self._process(frame)
+        res.timings = {k: self.timings[k] - t0[k] for k in self.timings}
+        return res
+
+    def _process(self, frame: Frame) -> FrameResult:
+        bad = self._image_problem(frame.image)
+        if bad:
+            self.stats["skipped"] += 1
+            return FrameResult(frame.index, frame.timestamp, "skipped", reason=bad)
+        if self.mono is None:
+            self.mono = not (self.cfg.use_depth and frame.depth is not None)
+        feats = self._extract(frame.image)
+        if self._current is None:
+            if self.mono:
+                return self._mono_initialise(frame, feats)
+            return self._start_segment(frame, feats)
+        rel = self._relative(self._current, frame, feats)
+        kf = self._current
+        if rel is None:
+            # Fall back to the recent keyframes before declaring the frame lost.
+            for kid in reversed(self._kf_order[:-1]):
+                cand = self._kfs.get(kid)
+                if cand is None or cand.segment != self._segment:
+                    continue
+                rel = self._relative(cand, frame, feats)
+                if rel is not None:
+                    kf = cand
+                    break
+        if rel is None:
+            return self._lose(frame, feats, "too few inliers against the keyframe")
+        self._lost = 0
+        pose = self.graph.pose(kf.id) @ rel.T_kc
+        self._last_pose = pose
+        if kf.first_inliers == 0:
+            kf.first_inliers = rel.num_inliers
+        if rel.method == "rotation":
+            self.stats["rotation_only"] += 1
+        if self._needs_keyframe(kf, rel, frame):
+            event = self._add_keyframe(frame, feats, kf, rel)
+            if event is not None:
+                self.stats["tracked"] += 1
+                return FrameResult(frame.index, frame.timestamp, "keyframe", event.pose, event.kf_id, rel.matches,
+                                   rel.inliers, keyframes=[event])
+        self._records.append((frame.index, frame.timestamp, kf.id, rel.T_kc, frame.gt_pose))
+        self.stats["tracked"] += 1
+        return FrameResult(frame.index, frame.timestamp, "tracked", pose, kf.id, rel.matches, rel.inliers)
+
+    # ----- image checks ------------------------------------------------------------------------------
+    def _image_problem(self, image: np.ndarray) -> str:
+        gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        small = cv2.resize(gray, (160, max(1, round(160 * gray.shape[0] / gray.shape[1]))), interpolation=cv2.INTER_AREA)
+        if float(small.std()) < self.cfg.blank_std:
+            return "blank frame"
+        sharp = float(cv2.Laplacian(gray, cv2.CV_32F).var())
+        hist = self._blur_hist
+        if len(hist) >= 5 and sharp < self.cfg.blur_ratio * float(np.median(hist)):
+            return "blurred frame"
+        hist.append(sharp)
+        if len(hist) > 30:
+            hist.pop(0)
+        return ""
+
+    def _extract(self, image: np.ndarray) -> Any:
+        t = time.perf_counter()
+        feats = self.matcher.extract(image)
+        self.timings["matcher"] += time.perf_counter() - t
+        return feats
+
+    # ----- relative pose against a keyframe ----------------------------------------------------------
+    def _structure_depth(self, kf: _Keyframe, kpts0: np.ndarray) -> np.ndarray:
+        if kf.depth is not None:
+            z = depth_at(kf.depth, kpts0, (kf.frame.intrinsics.width, kf.frame.intrinsics.height))
+            z[(z < self.cfg.depth_min) | (z > self.cfg.depth_max)] = 0.0
+            return z
+        if kf.sparse is not None:
+            return kf.sparse.lookup(kpts0, self.cfg.assoc_radius_px)
+        return np.zeros(len(kpts0))
+
+    def _relative(self, kf: _Keyframe, frame: Frame, feats: Any) -> _Relative | None:
+        t = time.perf_counter()
+        m = self.matcher.match_features(kf.feats, feats)
+        self.timings["matcher"] += time.perf_counter() - t
+        t = time.perf_counter()
+        try:
+            return self._relative_from_matches(kf, frame, m)
+        finally:
+            self.timings["geometry"] += time.perf_counter() - t
+
+    def _relative_from_matches(self, kf: _Keyframe, frame: Frame, m: Matches) -> _Relative | None:
+        intr0, intr1 = kf.frame.intrinsics, frame.intrinsics
+        tv = estimate_relative_pose(m.kpts0, m.kpts1, m.confidence, intr0, intr1, self.tv_cfg)
+        if not tv.ok or tv.num_inliers < self.cfg.min_track_inliers:
+            return None
+        k0, k1 = m.kpts0[tv.inliers], m.kpts1[tv.inliers]
+        z = self._structure_depth(kf, k0)
+        known = z > 0
+        x0 = normalize_points(k0, intr0)
+        # Scale guess for the PnP seed: known depth vs unit-baseline triangulation.
+        s = 0.0
+        if tv.model != "rotation":
+            X, ok = triangulate(tv.R, tv.t, x0, normalize_points(k1, intr1), min_angle_deg=0.2)
+            s, _, _ = scale_from_known_depth(z[ok & known], X[ok & known, 2], min_points=6)
+            s = 0.0 if not np.isfinite(s) else s
+        if known.sum() >= self.pnp_cfg.min_inliers:
+            X3 = backproject(x0[known], z[known])
+            pnp = solve_pnp(X3, k1[known], intr1, self.pnp_cfg, tv.R, tv.t * s)
+            if pnp.ok and pnp.num_inliers >= self.cfg.min_track_inliers:
+                inl = np.zeros(len(m), bool)
+                idx = np.flatnonzero(tv.inliers)[known]
+                inl[idx[pnp.inliers]] = True
+                T_kc = invert_pose(make_pose(pnp.R, pnp.t))
+                return _Relative(T_kc, pnp.num_inliers, pnp.rms_px, tv, m, inl, "pnp")
+        if tv.model == "rotation" and self.mono:
+            return _Relative(invert_pose(make_pose(tv.R, np.zeros(3))), tv.num_inliers, tv.rms_px, tv, m, tv.inliers, "rotation")
+        if s > 0:
+            return _Relative(invert_pose(make_pose(tv.R, tv.t * s)), tv.num_inliers, tv.rms_px, tv, m, tv.inliers, "ratio")
+        return None
+
+    # ----- keyframes ---------------------------------------------------------------------------------
+    def _needs_keyframe(self, kf: _Keyframe, rel: _Relative, frame: Frame) -> bool:
+        if not self.mono and frame.depth is None:
+            return False  # a depth run needs depth in its keyframes
+        c = self.cfg
+        if kf is not self._current:
+            return True  # tracked only by an older keyframe: the current one has lost overlap
+        rot = rotation_angle_deg(rel.T_kc[:3, :3])
+        trans = float(np.linalg.norm(rel.T_kc[:3, 3]))
+        return (
+            rel.num_inliers < c.kf_min_inliers
+            or rel.num_inliers < c.kf_inlier_ratio * max(kf.first_inliers, 1)
+            or rel.two_view.parallax_deg > c.kf_parallax_deg
+            or rot > c.kf_rotation_deg
+            or trans > c.kf_translation_ratio * kf.median_depth
+        )
+
+    def _new_kf(self, frame: Frame, feats: Any) -> _Keyframe:
+        kf = _Keyframe(self._next_kf, frame.index, frame.timestamp, frame, feats, self._segment)
+        self._next_kf += 1
+        if not self.mono and frame.depth is not None:
+            kf.depth = frame.depth
+            valid = frame.depth[(frame.depth > self.cfg.depth_min) & (frame.depth < self.cfg.depth_max)]
+            kf.median_depth = float(np.median(valid)) if valid.size else 1.0
+        return kf
+
+    def _cache(self, kf: _Keyframe) -> None:
+        self._kfs[kf.id] = kf
+        self._kf_order.append(kf.id)
+        self._kf_times[kf.id] = kf.timestamp
+        self._current = kf
+        keep = set(self._kf_order[-(self.cfg.recent_keyframes + 1):])
+        if self._prev_segment_kf is not None:
+            keep.add(self._prev_segment_kf.id)
+        for kid in list(self._kfs):
+            if kid not in keep:
+                del self._kfs[kid]
+        self._kf_order = [k for k in self._kf_order if k in keep]
+
+    def _edge(self, i: int, j: int, rel: _Relative, median_depth: float) -> None:
+        s_rot, s_t = sigmas_from_inliers(rel.num_inliers, rel.rms_px, self._focal(), median_depth, self.graph.config)
+        self.graph.add_between(i, j, rel.T_kc, s_rot, s_t)
+
+    def _focal(self) -> float:
+        intr = self._current.frame.intrinsics if self._current is not None else None
+        return 0.5 * (intr.fx + intr.fy) if intr is not None else 500.0
+
+    def _add_keyframe(self, frame: Frame, feats: Any, ref: _Keyframe, rel: _Relative) -> KeyframeEvent | None:
+        new = self._new_kf(frame, feats)
+        uv = zc = None
+        if self.mono:
+            uv, zc = self._mono_structure(ref, frame, rel)
+            if len(zc) < self.cfg.min_structure_points:
+                self._next_kf -= 1
+                return None  # not enough structure yet: keep tracking against the old keyframe
+            new.sparse = SparseDepth(uv, zc)
+            new.median_depth = float(np.median(zc))
+        pose = self.graph.pose(ref.id) @ rel.T_kc
+        t = time.perf_counter()
+        self.graph.add_pose(new.id, pose)
+        self._edge(ref.id, new.id, rel, ref.median_depth)
+        self.timings["graph"] += time.perf_counter() - t
+        self._kf_baselines.append(float(np.linalg.norm(rel.T_kc[:3, 3])))
+        self._link_recent(new, ref)
+        self._cache(new)
+        self._records.append((frame.index, frame.timestamp, new.id, np.eye(4), frame.gt_pose))
+        self._loops(new)
+        t = time.perf_counter()
+        self.graph.update()
+        self.timings["graph"] += time.perf_counter() - t
+        pose = self.graph.pose(new.id)
+        self._last_pose = pose
+        return KeyframeEvent(new.id, frame, pose, uv, zc)
+
+    def _link_recent(self, new: _Keyframe, ref: _Keyframe) -> None:
+        """Extra edges to recent keyframes, and a reconnection attempt to the previous segment."""
+        cands = [self._kfs[k] for k in self._kf_order[-self.cfg.recent_keyframes - 1:] if k != ref.id and k in self._kfs]
+        cands = [c for c in cands if c.segment == new.segment]
+        if self._prev_segment_kf is not None and ref.segment == new.segment:
+            cands.append(self._prev_segment_kf)
+        for kf in cands:
+            rel = self._relative(kf, new.frame, new.feats)
+            if rel is None:
+                continue
+            t = time.perf_counter()
+            self._edge(kf.id, new.id, rel, kf.median_depth)
+            self.timings["graph"] += time.perf_counter() - t
+            if kf is self._prev_segment_kf:
+                self.stats["reconnections"] += 1
+                self._prev_segment_kf = None
+
+    def _loops(self, kf: _Keyframe) -> None:
+        if self.loop_detector is None:
+            return
+        for lc in self.loop_detector.propose(kf.id, kf.frame, kf.feats) or []:
+            if lc.kf_i in self.graph and lc.kf_j in self.graph:
+                self.graph.add_loop(lc)
+                self.stats["loop_closures"] += 1
+
+    def _mono_structure(self, ref: _Keyframe, frame: Frame, rel: _Relative) -> tuple[np.ndarray, np.ndarray]:
+        """Sparse depth for a new monocular keyframe: triangulated against ``ref`` (scale from ``rel``),
+        plus ``ref``'s known points carried over where the rays are too parallel to triangulate."""
+        m, tv = rel.matches, rel.two_view
+        sel = tv.inliers
+        k0, k1 = m.kpts0[sel], m.kpts1[sel]
+        x0 = normalize_points(k0, ref.frame.intrinsics)
+        x1 = normalize_points(k1, frame.intrinsics)
+        T_ck = invert_pose(rel.T_kc)
+        R, t = T_ck[:3, :3], T_ck[:3, 3]
+        thr = 2.0 * self.tv_cfg.threshold_px / self._focal()
+        X, ok = triangulate(R, t, x0, x1, self.cfg.mono_min_tri_angle_deg, max_reproj=thr)
+        z_known = self._structure_depth(ref, k0)
+        carry = ~ok & (z_known > 0)
+        X[carry] = backproject(x0[carry], z_known[carry])
+        use = ok | carry
+        Xc = X[use] @ R.T + t
+        front = Xc[:, 2] > 0
+        return k1[use][front].astype(np.float64), Xc[front, 2]
+
+    # ----- segments, initialisation, loss -------------------------------------------------------------
+    def _start_segment(self, frame: Frame, feats: Any, pose: np.ndarray | None = None) -> FrameResult:
+        """First keyframe of a segment (depth runs): anchored at the last known pose."""
+        if frame.depth is None:
+            self.stats["lost_frames"] += 1
+            return FrameResult(frame.index, frame.timestamp, "lost", reason="no depth to start a segment")
+        kf = self._new_kf(frame, feats)
+        self._begin(kf, self._last_pose if pose is None else pose)
+        self._records.append((frame.index, frame.timestamp, kf.id, np.eye(4), frame.gt_pose))
+        self.stats["tracked"] += 1
+        event = KeyframeEvent(kf.id, frame, self.graph.pose(kf.id))
+        return FrameResult(frame.index, frame.timestamp, "keyframe", event.pose, kf.id, keyframes=[event])
+
+    def _begin(self, kf: _Keyframe, pose: np.ndarray) -> None:
+        t = time.perf_counter()
+        prev = self._kf_order[-1] if self._kf_order else None
+        self.graph.add_pose(kf.id, pose)
+        if prev is not None:
+            self.graph.add_weak_link(prev, kf.id, invert_pose(self.graph.pose(prev)) @ pose)
+        self.graph.update()
+        self.timings["graph"] += time.perf_counter() - t
+        self.stats["segments"] += 1
+        self._cache(kf)
+
+    def _lose(self, frame: Frame, feats: Any, reason: str) -> FrameResult:
+        self._lost += 1
+        self.stats["lost_frames"] += 1
+        if self._lost <= self.cfg.max_lost_frames:
+            return FrameResult(frame.index, frame.timestamp, "lost", reason=reason)
+        # Re-initialise: a new segment starting here, remembering the old one's last keyframe to reconnect.
+        self.stats["tracking_losses"] += 1
+        self._lost = 0
+        self._prev_segment_kf = self._current
+        self._segment += 1
+        self._current = None
+        if self.mono:
+            return self._mono_initialise(frame, feats)
+        res = self._start_segment(frame, feats)
+        res.reason = reason + "; new segment"
+        return res
+
+    def _mono_initialise(self, frame: Frame, feats: Any) -> FrameResult:
+        """Two-view initialisation: wait for enough parallax, triangulate, then resolve the buffered frames."""
+        st = self._init
+        if st is None or st["tries"] >= self.cfg.mono_init_max_frames:
+            ref = _Keyframe(-1, frame.index, frame.timestamp, frame, feats, self._segment)
+            self._init = {"ref": ref, "tries": 0, "pending": []}
+            return FrameResult(frame.index, frame.timestamp, "pending", reason="monocular initialisation")
+        st["tries"] += 1
+        ref = st["ref"]
+        t = time.perf_counter()
+        m = self.matcher.match_features(ref.feats, feats)
+        self.timings["matcher"] += time.perf_counter() - t
+        t = time.perf_counter()
+        tv = estimate_relative_pose(m.kpts0, m.kpts1, m.confidence, ref.frame.intrinsics, frame.intrinsics, self.tv_cfg)
+        ready = tv.ok and tv.model != "rotation" and tv.parallax_deg >= self.cfg.mono_init_parallax_deg
+        if not tv.ok or tv.num_inliers < self.cfg.min_track_inliers:
+            self.timings["geometry"] += time.perf_counter() - t
+            if st["tries"] > self.cfg.max_lost_frames and not st["pending"]:
+                st["tries"] = self.cfg.mono_init_max_frames  # restart from the next frame
+            return FrameResult(frame.index, frame.timestamp, "pending", reason="monocular initialisation: no motion")
+        if not ready:
+            st["pending"].append((frame, m.subset(tv.inliers)))
+            self.timings["geometry"] += time.perf_counter() - t
+            return FrameResult(frame.index, frame.timestamp, "pending", reason="monocular initialisation: parallax")
+        base = float(np.median(self._kf_baselines[-5:])) if self._kf_baselines else self.cfg.mono_init_baseline
+        k0, k1 = m.kpts0[tv.inliers], m.kpts1[tv.inliers]
+        x0 = normalize_points(k0, ref.frame.intrinsics)
+        x1 = normalize_points(k1, frame.intrinsics)
+        X, ok = triangulate(tv.R, tv.t * base, x0, x1, self.cfg.mono_min_tri_angle_deg, 2.0 * self.tv_cfg.threshold_px / ref.frame.intrinsics.fx)
+        self.timings["geometry"] += time.perf_counter() - t
+        if ok.sum() < self.cfg.min_structure_points:
+            st["pending"].append((frame, m.subset(tv.inliers)))
+            return FrameResult(frame.index, frame.timestamp, "pending", reason="monocular initialisation: structure")
+        kf0 = self._new_kf(ref.frame, ref.feats)
+        kf0.sparse = SparseDepth(k0[ok], X[ok, 2])
+        kf0.median_depth = float(np.median(X[ok, 2]))
+        self._begin(kf0, self._last_pose)
+        self._records.append((ref.frame.index, ref.frame.timestamp, kf0.id, np.eye(4), ref.frame.gt_pose))
+        events = [KeyframeEvent(kf0.id, ref.frame, self.graph.pose(kf0.id), k0[ok].astype(np.float64), X[ok, 2])]
+        # Buffered frames: PnP against the new structure.
+        for pf, pm in st["pending"]:
+            rel = self._relative_from_matches(kf0, pf, pm)
+            if rel is not None:
+                self._records.append((pf.index, pf.timestamp, kf0.id, rel.T_kc, pf.gt_pose))
+                self.stats["tracked"] += 1
+        self.stats["tracked"] += 1
+        self._init = None
+        T_kc = invert_pose(make_pose(tv.R, tv.t * base))
+        rel = _Relative(T_kc, tv.num_inliers, tv.rms_px, tv, m, tv.inliers, "essential")
+        kf0.first_inliers = tv.num_inliers
+        event = self._add_keyframe(frame, feats, kf0, rel)
+        self.stats["tracked"] += 1
+        if event is None:  # cannot happen with enough triangulated points, but stay consistent
+            self._records.append((frame.index, frame.timestamp, kf0.id, T_kc, frame.gt_pose))
+            return FrameResult(frame.index, frame.timestamp, "tracked", self.graph.pose(kf0.id) @ T_kc, kf0.id, m,
+                               tv.inliers, keyframes=events)
+        events.append(event)
+        return FrameResult(frame.index, frame.timestamp, "keyframe", event.pose, event.kf_id, m, tv.inliers,
+                           keyframes=events)
+
+    # ----- end of sequence ------------------------------------------------------------------------------
+    def finish(self) -> VOTrajectory:
+        """Final batch optimisation; every tracked frame's pose = its keyframe's optimised pose @ T_kc."""
+        t = time.perf_counter()
+        kf_poses = self.graph.optimize()
+        self.timings["graph"] += time.perf_counter() - t
+        recs = sorted(self._records, key=lambda r: r[0])
+        poses = np.array([kf_poses[kid] @ T for _, _, kid, T, _ in recs]).reshape(-1, 4, 4)
+        kids = sorted(kf_poses)
+        return VOTrajectory(
+            frame_indices=[r[0] for r in recs],
+            timestamps=np.array([r[1] for r in recs], np.float64),
+            poses=poses,
+            kf_ids=kids,
+            kf_timestamps=np.array([self._kf_times[k] for k in kids], np.float64),
+            kf_poses=np.array([kf_poses[k] for k in kids]).reshape(-1, 4, 4),
+            gt_poses=[r[4] for r in recs],
+        )
+
+
+def drive(frontend: Frontend, frames, on_result: Callable[[FrameResult], None] | None = None) -> VOTrajectory:
+    """Run a frontend over an iterable of frames (convenience for tests and scripts)."""
+    for f in frames:
+        r = frontend.process(f)
+        if on_result is not None:
+            on_result(r)
+    return frontend.finish()

@@ -1,0 +1,310 @@
+"""Relative pose from two views: confidence-weighted essential matrix, ``recoverPose`` and degeneracy checks.
+
+Conventions: ``x1 = R @ x0 + t`` maps camera-0 coordinates into camera 1; ``t`` has unit norm (monocular
+two-view geometry has no scale). Points are normalised with each camera's intrinsics (and undistorted when
+the intrinsics carry distortion), so the two cameras may differ.
+
+The matcher's confidences are used twice: matches are sorted by confidence so PROSAC samples the best ones
+first, and the final pose is refined by robust least squares on the Sampson error with confidence weights.
+Degenerate motion is detected by comparing a homography with the essential matrix (GRIC, Torr 1998) and by
+the rotation-compensated parallax: pure rotation / tiny parallax gives ``model="rotation"`` (t = 0),
+a homography-dominated scene with real parallax gives ``model="planar"``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from scipy.optimize import least_squares
+
+from dm_vo.types import Intrinsics
+
+_METHODS = {"prosac": cv2.USAC_PROSAC, "magsac": cv2.USAC_MAGSAC, "ransac": cv2.RANSAC}
+
+
+@dataclass
+class TwoViewConfig:
+    """Essential-matrix estimation settings (thresholds in pixels of the original images)."""
+
+    method: str = "prosac"  # prosac (confidence-ordered sampling) | magsac | ransac
+    threshold_px: float = 1.0
+    confidence: float = 0.9999
+    max_iters: int = 5000
+    min_matches: int = 12
+    min_inliers: int = 12
+    refine: bool = True  # confidence-weighted robust refinement of (R, t)
+    refine_max_evals: int = 60
+    huber_px: float = 1.0
+    rotation_parallax_deg: float = 0.3  # median compensated parallax below this: treat as pure rotation
+    gric_sigma_px: float = 0.7  # noise level assumed by GRIC model selection
+    min_spread_px: float = 8.0  # matches spread less than this across their minor axis are degenerate
+
+
+@dataclass
+class TwoViewResult:
+    """Outcome of :func:`estimate_relative_pose`; ``ok`` is False when no usable motion was found."""
+
+    ok: bool
+    R: np.ndarray = field(default_factory=lambda: np.eye(3))
+    t: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    inliers: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))  # over the input matches
+    model: str = "failed"  # essential | planar | rotation | failed
+    parallax_deg: float = 0.0  # median rotation-compensated parallax of the inliers
+    rms_px: float = float("inf")  # RMS Sampson error of the inliers, pixels
+    gric_h: float = float("nan")
+    gric_e: float = float("nan")
+    reason: str = ""
+
+    @property
+    def num_inliers(self) -> int:
+        return int(np.count_nonzero(self.inliers))
+
+
+def normalize_points(kpts: np.ndarray, intr: Intrinsics) -> np.ndarray:
+    """Pixel coordinates [N,2] to normalised image coordinates [N,2] (undistorted when ``intr.dist`` is set)."""
+    kpts = np.asarray(kpts, np.float64).reshape(-1, 2)
+    if len(kpts) == 0:
+        return kpts.copy()
+    if intr.dist is not None:
+        return cv2.undistortPoints(kpts.reshape(-1, 1, 2), intr.K, np.asarray(intr.dist, np.float64)).reshape(-1, 2)
+    return np.column_stack(((kpts[:, 0] - intr.cx) / intr.fx, (kpts[:, 1] - intr.cy) / intr.fy))
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def essential_from_pose(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    return _skew(np.asarray(t, float).reshape(3)) @ R
+
+
+def sampson_errors(E: np.ndarray, x0: np.ndarray, x1: np.ndarray) -> np.ndarray:
+    """Signed Sampson distance of each correspondence (normalised coordinates) to the epipolar geometry E."""
+    h0 = np.column_stack((x0, np.ones(len(x0))))
+    h1 = np.column_stack((x1, np.ones(len(x1))))
+    Ex0 = h0 @ E.T
+    Etx1 = h1 @ E
+    num = np.sum(h1 * Ex0, axis=1)
+    den = Ex0[:, 0] ** 2 + Ex0[:, 1] ** 2 + Etx1[:, 0] ** 2 + Etx1[:, 1] ** 2
+    return num / np.sqrt(np.maximum(den, 1e-30))
+
+
+def homography_errors(H: np.ndarray, x0: np.ndarray, x1: np.ndarray) -> np.ndarray:
+    """Symmetric transfer error (RMS of both directions) of each correspondence under H, normalised units."""
+    def transfer(M, a):
+        h = np.column_stack((a, np.ones(len(a)))) @ M.T
+        w = np.where(np.abs(h[:, 2:]) < 1e-12, 1e-12, h[:, 2:])
+        return h[:, :2] / w
+
+    try:
+        Hinv = np.linalg.inv(H)
+    except np.linalg.LinAlgError:
+        return np.full(len(x0), np.inf)
+    e1 = np.sum((transfer(H, x0) - x1) ** 2, axis=1)
+    e0 = np.sum((transfer(Hinv, x1) - x0) ** 2, axis=1)
+    return np.sqrt(0.5 * (e0 + e1))
+
+
+def gric(errors: np.ndarray, sigma: float, d: int, k: int, r: int = 4) -> float:
+    """Geometric robust information criterion (Torr): lower is better. d: model manifold dim, k: parameters."""
+    n = len(errors)
+    rho = np.minimum((errors / sigma) ** 2, 2.0 * (r - d))
+    return float(np.sum(rho) + np.log(r) * d * n + np.log(r * n) * k)
+
+
+def compensated_parallax_deg(R: np.ndarray, x0: np.ndarray, x1: np.ndarray) -> np.ndarray:
+    """Angle between each ray of camera 1 and the rotated ray of camera 0: zero for pure rotation."""
+    f0 = np.column_stack((x0, np.ones(len(x0)))) @ R.T
+    f1 = np.column_stack((x1, np.ones(len(x1))))
+    c = np.sum(f0 * f1, axis=1) / (np.linalg.norm(f0, axis=1) * np.linalg.norm(f1, axis=1))
+    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+def rotation_from_homography(H: np.ndarray) -> np.ndarray:
+    """Closest rotation to a normalised-coordinate homography (exact for pure rotation, H ~ R)."""
+    U, _, Vt = np.linalg.svd(H)
+    R = U @ Vt
+    if np.linalg.det(R) < 0:
+        R = -R
+    return R
+
+
+def _find_essential(x0: np.ndarray, x1: np.ndarray, thr: float, cfg: TwoViewConfig) -> tuple[np.ndarray, np.ndarray] | None:
+    """Robust essential matrix on confidence-sorted matches; falls back to other estimators on cv2.error.
+
+    OpenCV 5.x can assert inside the 5-point solver on degenerate samples (collinear or motionless points):
+    that is caught and the next method is tried; None means no estimator produced a model.
+    """
+    order = [cfg.method] + [m for m in ("magsac", "ransac") if m != cfg.method]
+    for name in order:
+        try:
+            E, mask = cv2.findEssentialMat(
+                x0, x1, np.eye(3), method=_METHODS[name], prob=cfg.confidence, threshold=thr, maxIters=cfg.max_iters
+            )
+        except cv2.error:
+            continue
+        if E is None or mask is None or E.shape[0] < 3 or not np.all(np.isfinite(E)):
+            continue
+        # RANSAC may return several stacked solutions; keep the one with most inliers.
+        best, best_n = None, -1
+        for i in range(E.shape[0] // 3):
+            Ei = E[3 * i : 3 * i + 3]
+            n = int(np.count_nonzero(np.abs(sampson_errors(Ei, x0, x1)) < thr))
+            if n > best_n:
+                best, best_n = Ei, n
+        inl = np.abs(sampson_errors(best, x0, x1)) < thr
+        return best, inl
+    return None
+
+
+def _recover_pose(E: np.ndarray, x0: np.ndarray, x1: np.ndarray, mask: np.ndarray):
+    """cv2.recoverPose on normalised points; returns (R, t, cheirality-consistent inlier mask) or None."""
+    try:
+        n, R, t, m = cv2.recoverPose(E, x0, x1, np.eye(3), mask=mask.astype(np.uint8).reshape(-1, 1).copy())
+    except cv2.error:
+        return None
+    if n <= 0:
+        return None
+    return R, t.reshape(3), m.reshape(-1) > 0
+
+
+def _tangent_basis(t: np.ndarray) -> np.ndarray:
+    a = np.array([1.0, 0.0, 0.0]) if abs(t[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    b1 = np.cross(t, a)
+    b1 /= np.linalg.norm(b1)
+    b2 = np.cross(t, b1)
+    return np.column_stack((b1, b2))
+
+
+def refine_pose_weighted(
+    R: np.ndarray, t: np.ndarray, x0: np.ndarray, x1: np.ndarray, weights: np.ndarray, scale_px: float,
+    huber_px: float = 1.0, max_evals: int = 60,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Robust (Huber) least squares on the confidence-weighted Sampson error over (R, unit t).
+
+    Equivalent to IRLS with weights ``confidence * huber(r)``; t stays on the unit sphere (2 dof).
+    """
+    t = t / np.linalg.norm(t)
+    B = _tangent_basis(t)
+    sw = np.sqrt(np.clip(weights, 1e-3, None))
+
+    def pose(p):
+        dR, _ = cv2.Rodrigues(p[:3])
+        tn = t + B @ p[3:]
+        return dR @ R, tn / np.linalg.norm(tn)
+
+    def resid(p):
+        Rp, tp = pose(p)
+        return sw * sampson_errors(essential_from_pose(Rp, tp), x0, x1) * scale_px
+
+    sol = least_squares(resid, np.zeros(5), loss="huber", f_scale=huber_px, max_nfev=max_evals, method="trf")
+    return pose(sol.x)
+
+
+def estimate_relative_pose(
+    kpts0: np.ndarray,
+    kpts1: np.ndarray,
+    confidence: np.ndarray | None,
+    intr0: Intrinsics,
+    intr1: Intrinsics,
+    config: TwoViewConfig | None = None,
+) -> TwoViewResult:
+    """Relative pose of camera 1 w.r.t. camera 0 from pixel matches, weighted by match confidence."""
+    cfg = config or TwoViewConfig()
+    n = len(kpts0)
+    empty = np.zeros(n, bool)
+    if n < max(cfg.min_matches, 6):
+        return TwoViewResult(False, inliers=empty, reason=f"{n} matches < {cfg.min_matches}")
+    conf = np.ones(n) if confidence is None else np.asarray(confidence, np.float64).reshape(-1)
+    x0_all = normalize_points(kpts0, intr0)
+    x1_all = normalize_points(kpts1, intr1)
+    finite = np.all(np.isfinite(x0_all), axis=1) & np.all(np.isfinite(x1_all), axis=1) & np.isfinite(conf)
+    # PROSAC needs matches ordered by decreasing quality.
+    order = np.argsort(-np.where(finite, conf, -np.inf), kind="stable")[: int(finite.sum())]
+    x0, x1, w = x0_all[order], x1_all[order], conf[order]
+    if len(order) < max(cfg.min_matches, 6):
+        return TwoViewResult(False, inliers=empty, reason="too few finite matches")
+    if _minor_spread(x0) * intr0.fx < cfg.min_spread_px or _minor_spread(x1) * intr1.fx < cfg.min_spread_px:
+        return TwoViewResult(False, inliers=empty, reason="matches are (nearly) collinear")
+    focal = 0.25 * (intr0.fx + intr0.fy + intr1.fx + intr1.fy)
+    thr = cfg.threshold_px / focal
+
+    def scatter(mask_sorted: np.ndarray) -> np.ndarray:
+        out = np.zeros(n, bool)
+        out[order[mask_sorted]] = True
+        return out
+
+    found = _find_essential(x0, x1, thr, cfg)
+    sigma = cfg.gric_sigma_px / focal
+    rec = None
+    if found is not None:
+        E, inl = found
+        rec = _recover_pose(E, x0, x1, inl)
+    if rec is None or int(rec[2].sum()) < cfg.min_inliers:
+        # No cheirality-consistent motion: a static camera or pure rotation makes E degenerate.
+        rot = _rotation_only(x0, x1, thr, sigma, cfg)
+        if rot is not None:
+            R, inl, par, gh = rot
+            return TwoViewResult(True, R, np.zeros(3), scatter(inl), "rotation", par, gric_h=gh,
+                                 reason="essential matrix degenerate; the motion is a rotation")
+        why = "essential matrix estimation failed" if found is None else "too few cheirality-consistent inliers"
+        return TwoViewResult(False, inliers=empty, reason=why)
+    R, t, inl = rec
+    if cfg.refine and inl.sum() >= 8:
+        relaxed = np.abs(sampson_errors(essential_from_pose(R, t), x0, x1)) < 2 * thr
+        R, t = refine_pose_weighted(R, t, x0[relaxed], x1[relaxed], w[relaxed], focal, cfg.huber_px, cfg.refine_max_evals)
+        E = essential_from_pose(R, t)
+        inl = np.abs(sampson_errors(E, x0, x1)) < thr
+        rec = _recover_pose(E, x0, x1, inl)
+        if rec is None or int(rec[2].sum()) < cfg.min_inliers:
+            return TwoViewResult(False, inliers=empty, reason="refinement lost the inliers")
+        inl = rec[2]
+    E = essential_from_pose(R, t)
+    e_err = np.abs(sampson_errors(E, x0, x1))
+    # GRIC on the essential inliers: is a homography (rotation or plane) the better explanation?
+    H = _homography(x0[inl], x1[inl], thr, iters=300)
+    gric_e = gric(e_err[inl], sigma, d=3, k=5)
+    gric_h = gric(homography_errors(H, x0[inl], x1[inl]), sigma, d=2, k=8) if H is not None else float("inf")
+    rms = float(np.sqrt(np.mean(e_err[inl] ** 2)) * focal)
+    par = float(np.median(compensated_parallax_deg(R, x0[inl], x1[inl])))
+    if par < cfg.rotation_parallax_deg:
+        if H is not None and gric_h < gric_e:
+            R = rotation_from_homography(H)
+        return TwoViewResult(True, R, np.zeros(3), scatter(inl), "rotation", par, rms, gric_h, gric_e,
+                             "parallax too small for translation")
+    model = "planar" if gric_h < gric_e else "essential"
+    return TwoViewResult(True, R, t / np.linalg.norm(t), scatter(inl), model, par, rms, gric_h, gric_e)
+
+
+def _minor_spread(x: np.ndarray) -> float:
+    """Standard deviation of 2-D points along their minor principal axis (0 for collinear points)."""
+    c = x - x.mean(axis=0)
+    return float(np.sqrt(max(np.linalg.eigvalsh(c.T @ c / len(x))[0], 0.0)))
+
+
+def _homography(x0: np.ndarray, x1: np.ndarray, thr: float, iters: int) -> np.ndarray | None:
+    if len(x0) < 4:
+        return None
+    try:
+        H, _ = cv2.findHomography(x0, x1, cv2.USAC_MAGSAC, 2.0 * thr, maxIters=iters, confidence=0.999)
+    except cv2.error:
+        return None
+    return H if H is not None and np.all(np.isfinite(H)) else None
+
+
+def _rotation_only(x0, x1, thr, sigma, cfg: TwoViewConfig):
+    """(R, inliers, parallax, GRIC) when a homography that is a rotation explains the matches, else None."""
+    H = _homography(x0, x1, thr, iters=1000)
+    if H is None:
+        return None
+    R = rotation_from_homography(H)
+    # Inliers of the rotation itself (x1 ~ R x0), not of the general homography.
+    inl = compensated_parallax_deg(R, x0, x1) < np.degrees(2.0 * thr)
+    if inl.sum() < cfg.min_inliers:
+        return None
+    par = float(np.median(compensated_parallax_deg(R, x0[inl], x1[inl])))
+    if par >= cfg.rotation_parallax_deg:
+        return None
+    return R, inl, par, gric(homography_errors(H, x0, x1), sigma, d=2, k=8)

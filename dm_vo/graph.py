@@ -1,0 +1,185 @@
+"""Keyframe pose graph on GTSAM: ``Pose3`` nodes, robust ``BetweenFactorPose3`` edges, iSAM2 + final batch LM.
+
+Poses are 4x4 camera-to-world matrices. An edge (i, j, T_ij) says pose_j = pose_i @ T_ij, the same
+convention as ``dm_vo.types.LoopConstraint``. Odometry edges use a Huber kernel and loop closures a Cauchy
+kernel by default, so a wrong loop closure cannot drag the whole trajectory. iSAM2 relinearises lazily, so
+each keyframe triggers a few extra ``update()`` calls; ``optimize()`` finishes with batch Levenberg-Marquardt
+over every factor, starting from the iSAM2 estimate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+
+from dm_vo.types import LoopConstraint
+
+
+@dataclass
+class GraphConfig:
+    robust: str = "huber"  # odometry kernel: huber | cauchy | none
+    robust_k: float = 1.345
+    loop_robust: str = "cauchy"
+    loop_robust_k: float = 1.0
+    isam_extra_updates: int = 2  # extra ISAM2.update() calls per keyframe so relinearisation converges
+    relinearize_threshold: float = 0.01
+    relinearize_skip: int = 1
+    final_batch: bool = True
+    batch_max_iters: int = 100
+    prior_sigma: float = 1e-6  # anchors the first keyframe (gauge freedom)
+    min_sigma_rot: float = 2e-4  # rad: floors so perfect synthetic data does not give singular noise
+    min_sigma_trans: float = 2e-4  # map units
+    max_sigma_rot: float = 0.2
+    max_sigma_trans: float = 1.0
+    weak_link_sigma_rot: float = 1.0  # joins a re-initialised segment to the last keyframe (almost no information)
+    weak_link_sigma_trans: float = 10.0
+
+
+def _key(i: int) -> int:
+    return gtsam.symbol("x", int(i))
+
+
+def _robust(kind: str, k: float, base):
+    if kind == "none":
+        return base
+    est = {"huber": gtsam.noiseModel.mEstimator.Huber, "cauchy": gtsam.noiseModel.mEstimator.Cauchy}.get(kind)
+    if est is None:
+        raise ValueError(f"unknown robust kernel '{kind}' (huber, cauchy, none)")
+    return gtsam.noiseModel.Robust.Create(est.Create(k), base)
+
+
+def sigmas_from_inliers(
+    num_inliers: int, rms_px: float, focal_px: float, median_depth: float, config: GraphConfig | None = None
+) -> tuple[float, float]:
+    """Edge noise (rotation rad, translation map units) from the inlier statistics of a relative pose.
+
+    Each inlier constrains the pose to about ``rms_px / focal`` radians, so the rotation sigma falls as
+    1/sqrt(inliers); the translation sigma scales that angle by the scene depth.
+    """
+    cfg = config or GraphConfig()
+    n = max(int(num_inliers), 1)
+    ang = max(float(rms_px), 0.3) / float(focal_px) / np.sqrt(n)
+    s_rot = float(np.clip(2.0 * ang, cfg.min_sigma_rot, cfg.max_sigma_rot))
+    s_t = float(np.clip(2.0 * ang * max(float(median_depth), 1e-3), cfg.min_sigma_trans, cfg.max_sigma_trans))
+    return s_rot, s_t
+
+
+class PoseGraph:
+    """Incremental keyframe pose graph. Add poses and edges, call ``update()`` per keyframe, ``optimize()`` at the end."""
+
+    def __init__(self, config: GraphConfig | None = None):
+        self.config = config or GraphConfig()
+        params = gtsam.ISAM2Params()
+        params.setRelinearizeThreshold(self.config.relinearize_threshold)
+        params.relinearizeSkip = self.config.relinearize_skip
+        self._isam = gtsam.ISAM2(params)
+        self._all = gtsam.NonlinearFactorGraph()  # every factor with its robust kernel
+        self._plain = gtsam.NonlinearFactorGraph()  # the same factors with Gaussian noise, for GNC
+        self._odometry_idx: list[int] = []  # factors GNC treats as known inliers (prior, odometry)
+        self._new_factors = gtsam.NonlinearFactorGraph()
+        self._new_values = gtsam.Values()
+        self._estimate = gtsam.Values()
+        self._keys: list[int] = []
+        self._key_set: set[int] = set()
+        self._has_prior = False
+        self.num_loops = 0
+
+    def __contains__(self, kf_id: int) -> bool:
+        return int(kf_id) in self._key_set
+
+    @property
+    def keys(self) -> list[int]:
+        return list(self._keys)
+
+    def add_pose(self, kf_id: int, initial: np.ndarray) -> None:
+        """New keyframe node with an initial guess; the first one is anchored by a tight prior."""
+        pose = gtsam.Pose3(np.asarray(initial, np.float64))
+        self._new_values.insert(_key(kf_id), pose)
+        self._keys.append(int(kf_id))
+        self._key_set.add(int(kf_id))
+        if not self._has_prior:
+            noise = gtsam.noiseModel.Isotropic.Sigma(6, self.config.prior_sigma)
+            self._add(gtsam.PriorFactorPose3(_key(kf_id), pose, noise))
+            self._has_prior = True
+
+    def _add(self, factor, plain=None, known_inlier: bool = True) -> None:
+        self._new_factors.push_back(factor)
+        self._all.push_back(factor)
+        if known_inlier:
+            self._odometry_idx.append(self._plain.size())
+        self._plain.push_back(plain if plain is not None else factor)
+
+    def add_between(
+        self, i: int, j: int, T_ij: np.ndarray, sigma_rot: float, sigma_trans: float, robust: str | None = None,
+        robust_k: float | None = None, loop: bool = False,
+    ) -> None:
+        """Relative pose edge pose_j = pose_i @ T_ij with diagonal noise (rx, ry, rz, tx, ty, tz) and a robust kernel."""
+        base = gtsam.noiseModel.Diagonal.Sigmas(np.array([sigma_rot] * 3 + [sigma_trans] * 3, np.float64))
+        noise = _robust(robust or self.config.robust, robust_k or self.config.robust_k, base)
+        meas = gtsam.Pose3(np.asarray(T_ij, np.float64))
+        self._add(
+            gtsam.BetweenFactorPose3(_key(i), _key(j), meas, noise),
+            plain=gtsam.BetweenFactorPose3(_key(i), _key(j), meas, base),
+            known_inlier=not loop,
+        )
+
+    def add_weak_link(self, i: int, j: int, T_ij: np.ndarray | None = None) -> None:
+        """Nearly uninformative edge that keeps a re-initialised segment attached to the graph."""
+        self.add_between(
+            i, j, np.eye(4) if T_ij is None else T_ij, self.config.weak_link_sigma_rot, self.config.weak_link_sigma_trans,
+            robust="none",
+        )
+
+    def add_loop(self, lc: LoopConstraint) -> None:
+        """Loop-closure / relocalization constraint between two existing keyframes (Cauchy kernel by default)."""
+        self.add_between(
+            lc.kf_i, lc.kf_j, lc.T_ij, lc.sigma_rot, lc.sigma_trans, self.config.loop_robust, self.config.loop_robust_k, loop=True
+        )
+        self.num_loops += 1
+
+    def update(self) -> None:
+        """Feed pending factors/values to iSAM2, then iterate so relinearisation converges."""
+        if self._new_factors.size() == 0 and self._new_values.size() == 0:
+            return
+        self._isam.update(self._new_factors, self._new_values)
+        for _ in range(self.config.isam_extra_updates):
+            self._isam.update()
+        self._new_factors = gtsam.NonlinearFactorGraph()
+        self._new_values = gtsam.Values()
+        self._estimate = self._isam.calculateEstimate()
+
+    def pose(self, kf_id: int) -> np.ndarray:
+        """Current estimate of a keyframe pose (its initial guess if not yet updated)."""
+        k = _key(kf_id)
+        if self._estimate.exists(k):
+            return self._estimate.atPose3(k).matrix()
+        return self._new_values.atPose3(k).matrix()
+
+    def poses(self) -> dict[int, np.ndarray]:
+        return {i: self.pose(i) for i in self._keys}
+
+    def optimize(self) -> dict[int, np.ndarray]:
+        """Final batch optimisation over all factors from the iSAM2 estimate; returns every pose.
+
+        Without loop closures this is Levenberg-Marquardt on the robust graph. With loop closures it is
+        graduated non-convexity (GNC, truncated least squares) with odometry as known inliers: a robust kernel
+        alone would also reject a correct loop once drift is many sigmas large, GNC decides per loop.
+        """
+        self.update()
+        if not (self.config.final_batch and self._keys):
+            return self.poses()
+        lm = gtsam.LevenbergMarquardtParams()
+        lm.setMaxIterations(self.config.batch_max_iters)
+        if self.num_loops:
+            params = gtsam.GncLMParams(lm)
+            params.setKnownInliers(self._odometry_idx)
+            self._estimate = gtsam.GncLMOptimizer(self._plain, self._estimate, params).optimize()
+        else:
+            self._estimate = gtsam.LevenbergMarquardtOptimizer(self._all, self._estimate, lm).optimize()
+        return self.poses()
+
+    def error(self) -> float:
+        """Total factor-graph error at the current estimate (for tests and diagnostics)."""
+        return float(self._all.error(self._estimate)) if self._keys else 0.0

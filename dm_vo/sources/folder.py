@@ -1,0 +1,114 @@
+"""An image folder as a frame sequence.
+
+Images: *.png / *.jpg / *.jpeg / *.bmp / *.tif(f) directly in the folder, in natural name order.
+Intrinsics: ``--intrinsics`` (numbers or a file), else ``intrinsics.txt`` in the folder (see ``intrinsics.py``).
+Timestamps, first that applies: ``timestamps.txt`` (one time per image in name order, or "time name" lines),
+file names that are numbers (TUM style ``1341847980.722988.png``), else index / fps (30 by default).
+Ground truth: ``groundtruth.tum`` (TUM trajectory) associated by nearest time within ``gt_tolerance_s``.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from dm_vo.errors import DmVoError
+from dm_vo.sources.config import SourceConfig
+from dm_vo.sources.files import (
+    FileEntry,
+    FileFrameSource,
+    associate,
+    check_image_files,
+    list_images,
+    monotonic_keep,
+    select_entries,
+)
+from dm_vo.sources.intrinsics import INTRINSICS_FILE_NAMES, CameraSpec, load_intrinsics_file, resolve_intrinsics_arg
+
+_NUMBER = re.compile(r"[0-9]+(\.[0-9]+)?")
+
+
+def find_intrinsics(folder: Path, cfg: SourceConfig, what: str) -> CameraSpec:
+    """``--intrinsics`` if given, else an intrinsics file in ``folder``; DmVoError when there is neither."""
+    spec = resolve_intrinsics_arg(cfg.intrinsics)
+    if spec is not None:
+        return spec
+    for name in INTRINSICS_FILE_NAMES:
+        if (folder / name).is_file():
+            return load_intrinsics_file(folder / name)
+    raise DmVoError(
+        f"{folder}: no camera intrinsics for this {what}; pass --intrinsics fx,fy,cx,cy[,k1,k2,p1,p2,k3] "
+        "or write 'fx fy cx cy' into intrinsics.txt beside the images"
+    )
+
+
+def _read_timestamps(path: Path, images: list[Path]) -> np.ndarray:
+    by_name: dict[str, float] = {}
+    plain: list[float] = []
+    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+        line = line.split("#", 1)[0].strip()
+        if not line:
+            continue
+        parts = line.replace(",", " ").split()
+        try:
+            t = float(parts[0])
+        except ValueError:
+            raise DmVoError(f"{path}:{lineno}: timestamp {parts[0]!r} is not a number; one time (s) per line") from None
+        if len(parts) >= 2:
+            by_name[Path(parts[1]).name] = t
+        else:
+            plain.append(t)
+    if by_name:
+        missing = [p.name for p in images if p.name not in by_name]
+        if missing:
+            raise DmVoError(f"{path}: no timestamp for {missing[0]} ({len(missing)} image(s) missing); list every image")
+        return np.array([by_name[p.name] for p in images])
+    if len(plain) != len(images):
+        raise DmVoError(f"{path}: {len(plain)} timestamps for {len(images)} images; write one timestamp per image")
+    return np.array(plain)
+
+
+def folder_timestamps(folder: Path, images: list[Path], fps: float) -> tuple[np.ndarray, str]:
+    """Timestamps for the (sorted) images and where they came from."""
+    ts_file = folder / "timestamps.txt"
+    if ts_file.is_file():
+        return _read_timestamps(ts_file, images), "timestamps.txt"
+    stems = [p.name[: -len(p.suffix)] for p in images]
+    if stems and all(_NUMBER.fullmatch(s) and "." in s for s in stems):
+        return np.array([float(s) for s in stems]), "file names"
+    return np.arange(len(images), dtype=float) / float(fps), f"index / {fps:g} fps"
+
+
+def ImageFolderSource(folder: str | Path, cfg: SourceConfig | None = None) -> FileFrameSource:
+    """Frames from the images in ``folder`` (see the module docstring)."""
+    cfg = cfg or SourceConfig()
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise DmVoError(f"{folder}: no such folder; check the path")
+    images = list_images(folder)
+    if not images:
+        raise DmVoError(f"{folder}: no images (png, jpg, jpeg, bmp, tif) in the folder; point at the folder with the images")
+    ts, _ = folder_timestamps(folder, images, cfg.fps)
+    entries = [FileEntry(p, float(t), i) for i, (p, t) in enumerate(zip(images, ts))]
+    entries = select_entries(entries, cfg)
+    keep, _ = check_image_files([e.image for e in entries], cfg.on_bad_frame, str(folder))
+    entries = [entries[i] for i in keep]
+    if not entries:
+        raise DmVoError(f"{folder}: none of the images is readable; check the files")
+    mask = monotonic_keep(np.array([e.timestamp for e in entries]), [e.image.name for e in entries],
+                          cfg.on_nonmonotonic, str(folder))
+    entries = [e for e, k in zip(entries, mask) if k]
+    camera = find_intrinsics(folder, cfg, "image folder")
+    has_gt = False
+    gt_file = folder / "groundtruth.tum"
+    if gt_file.is_file():
+        from dm_vo.trajectory_io import read_tum
+
+        gt = read_tum(gt_file)
+        idx = associate(np.array([e.timestamp for e in entries]), gt.timestamps, cfg.gt_tolerance_s)
+        for e, j in zip(entries, idx):
+            e.gt_pose = gt.poses[j].copy() if j >= 0 else None
+        has_gt = bool(np.any(idx >= 0))
+    return FileFrameSource(folder, entries, camera, cfg, has_gt=has_gt)

@@ -1,0 +1,98 @@
+"""Matplotlib figures for evaluation (Agg backend, no display): trajectories, error over time, AUC curves.
+
+Every function writes one PNG atomically (complete or absent) and returns its path.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from dm_vo.atomic import atomic_path  # noqa: E402
+
+
+def _save(fig, path: str | os.PathLike) -> Path:
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def plot_trajectories(path: str | os.PathLike, gt_xyz: np.ndarray | None, est_xyz: np.ndarray,
+                      title: str = "", est_label: str = "estimate", up_axis: int = 2) -> Path:
+    """Top view (the two axes orthogonal to ``up_axis``) and side view (first horizontal axis vs up) of GT
+    and estimate positions [N,3]; equal aspect so shapes are not distorted."""
+    names = "xyz"
+    horiz = [a for a in range(3) if a != up_axis]
+    views = [(horiz[0], horiz[1], "top"), (horiz[0], up_axis, "side")]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5))
+    for ax, (a, b, label) in zip(axes, views):
+        if gt_xyz is not None and len(gt_xyz):
+            ax.plot(gt_xyz[:, a], gt_xyz[:, b], "-", color="0.3", lw=1.5, label="ground truth")
+            ax.plot(gt_xyz[0, a], gt_xyz[0, b], "o", color="0.3", ms=5)
+        if len(est_xyz):
+            ax.plot(est_xyz[:, a], est_xyz[:, b], "-", color="tab:blue", lw=1.2, label=est_label)
+            ax.plot(est_xyz[0, a], est_xyz[0, b], "o", color="tab:blue", ms=4)
+        ax.set_xlabel(f"{names[a]} [m]")
+        ax.set_ylabel(f"{names[b]} [m]")
+        ax.set_title(f"{label} view")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(loc="best", fontsize=8)
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)
+
+
+def plot_error_over_time(path: str | os.PathLike, t: np.ndarray, errors: np.ndarray, stats: Mapping | None = None,
+                         ylabel: str = "error [m]", title: str = "") -> Path:
+    """Error per pose (or pair) against time since the first stamp, with rmse / mean / median lines."""
+    t = np.asarray(t, dtype=np.float64)
+    fig, ax = plt.subplots(figsize=(9, 3.8))
+    x = t - t[0] if len(t) else t
+    ax.plot(x, errors, "-", color="tab:red", lw=1.0, label="error")
+    if stats:
+        for key, style in (("rmse", "--"), ("mean", ":"), ("median", "-.")):
+            if key in stats:
+                ax.axhline(stats[key], ls=style, color="0.3", lw=1.0, label=f"{key} {stats[key]:.4g}")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel(ylabel)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    if title:
+        ax.set_title(title)
+    return _save(fig, path)
+
+
+def plot_auc_curves(path: str | os.PathLike, errors_by_method: Mapping[str, Sequence[float]],
+                    max_threshold: float = 20.0, thresholds: Sequence[float] = (5.0, 10.0, 20.0),
+                    title: str = "pose error recall") -> Path:
+    """Cumulative recall of pose errors (deg) per method up to ``max_threshold``; AUCs in the legend."""
+    from dm_vo.eval.pose_auc import pose_auc
+
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    grid = np.linspace(0.0, max_threshold, 401)
+    for name, errs in errors_by_method.items():
+        e = np.asarray([np.inf if v is None else v for v in errs], dtype=np.float64)
+        recall = [(e <= g).mean() * 100.0 if e.size else 0.0 for g in grid]
+        aucs = pose_auc(e, thresholds)
+        lab = f"{name} (AUC " + "/".join(f"{100 * a:.1f}" for a in aucs) + ")"
+        ax.plot(grid, recall, lw=1.5, label=lab)
+    for thr in thresholds:
+        ax.axvline(thr, color="0.8", lw=0.8)
+    ax.set_xlim(0, max_threshold)
+    ax.set_ylim(0, 100)
+    ax.set_xlabel("pose error threshold [deg]")
+    ax.set_ylabel("recall [%]")
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="upper left", fontsize=8)
+    return _save(fig, path)

@@ -1,0 +1,130 @@
+"""Training configuration: dataclasses with defaults, merged with a YAML file (``configs/train_*.yaml``)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from matcher.errors import MatcherError
+from matcher.train.homography_data import HomographyConfig
+from matcher.train.losses import LossConfig
+from matcher.train.rgbd_data import RGBDConfig
+
+
+@dataclass
+class ModelSection:
+    preset: str = "deepmatcher-cpu"
+    overrides: dict = field(default_factory=dict)  # MatcherConfig field overrides (e.g. tiny widths in tests)
+    init: str | None = None  # checkpoint to initialise weights from (a fresh run only)
+
+
+@dataclass
+class DataSection:
+    size: tuple[int, int] = (320, 240)  # W, H of the network input
+    batch_size: int = 4  # pairs per process
+    seed: int = 0
+    photos_root: str | None = "../shared/data/photos"
+    val_fraction: float = 0.05
+    rgbd_roots: list = field(default_factory=list)  # ScanNet-layout scene dirs (or dirs of scenes) for training
+    rgbd_val_roots: list = field(default_factory=list)  # held-out scenes for validation
+    scannet_index: str | None = None  # LoFTR pair-index file for a real ScanNet export
+    scannet_root: str | None = None
+    mix: dict = field(default_factory=lambda: {"homography": 1.0, "rgbd": 1.0, "scannet": 1.0})
+    homography: HomographyConfig = field(default_factory=HomographyConfig)
+    rgbd: RGBDConfig = field(default_factory=RGBDConfig)
+
+
+@dataclass
+class OptimSection:
+    lr: float = 6e-4
+    weight_decay: float = 0.1
+    clip: float = 0.5
+    schedule: str = "cosine"  # cosine | step (paper: halve every step_every steps) | constant
+    warmup_steps: int = 100
+    warmup_start: float = 0.1  # fraction of lr at step 0
+    total_steps: int = 20000  # cosine horizon and default stop
+    min_lr_ratio: float = 0.05
+    step_every: int = 10000
+    gamma: float = 0.5
+
+
+@dataclass
+class TrainSection:
+    device: str = "auto"  # auto | cpu | cuda
+    amp: str = "auto"  # auto (bf16) | bf16 | fp16 | none
+    threads: int = 2
+    ckpt_every_min: float = 5.0
+    val_every: int = 250
+    val_pairs: int = 24  # per validation source
+    log_every: int = 10
+    fine_percent: float = 0.2
+    fine_pad_min: int = 200
+    psi: float = 8.0
+    plot: bool = True
+
+
+@dataclass
+class TrainConfig:
+    model: ModelSection = field(default_factory=ModelSection)
+    data: DataSection = field(default_factory=DataSection)
+    optim: OptimSection = field(default_factory=OptimSection)
+    train: TrainSection = field(default_factory=TrainSection)
+    loss: LossConfig = field(default_factory=LossConfig)
+
+
+def _merge(obj: Any, d: dict, where: str) -> Any:
+    """Recursively merge a dict into a dataclass instance, rejecting unknown keys."""
+    if not isinstance(d, dict):
+        raise MatcherError(f"{where}: expected a mapping, got {type(d).__name__}")
+    names = {f.name: f for f in dataclasses.fields(obj)}
+    for k, v in d.items():
+        if k not in names:
+            raise MatcherError(f"{where}: unknown key '{k}'; valid keys: {', '.join(sorted(names))}")
+        cur = getattr(obj, k)
+        if dataclasses.is_dataclass(cur) and isinstance(v, dict):
+            _merge(cur, v, f"{where}.{k}")
+        elif isinstance(cur, tuple) and isinstance(v, (list, tuple)):
+            setattr(obj, k, tuple(v))
+        else:
+            setattr(obj, k, v)
+    return obj
+
+
+def load_train_config(path: str | Path | None, overrides: dict | None = None) -> TrainConfig:
+    """Defaults ← YAML file ← overrides (a nested dict)."""
+    cfg = TrainConfig()
+    if path is not None:
+        p = Path(path)
+        if not p.is_file():
+            raise MatcherError(f"{p}: training config not found; see configs/train_cpu.yaml")
+        try:
+            d = yaml.safe_load(p.read_text()) or {}
+        except yaml.YAMLError as e:
+            raise MatcherError(f"{p}: invalid YAML ({str(e).splitlines()[0]})") from e
+        _merge(cfg, d, str(p))
+    if overrides:
+        _merge(cfg, overrides, "overrides")
+    return cfg
+
+
+def parse_set(items: list[str]) -> dict:
+    """``a.b.c=value`` strings (value parsed as YAML) → nested dict."""
+    out: dict = {}
+    for it in items:
+        if "=" not in it:
+            raise MatcherError(f"--set {it}: expected key.path=value")
+        k, v = it.split("=", 1)
+        node = out
+        parts = k.split(".")
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+        node[parts[-1]] = yaml.safe_load(v)
+    return out
+
+
+def config_to_dict(cfg: TrainConfig) -> dict:
+    return dataclasses.asdict(cfg)

@@ -1,0 +1,448 @@
+"""The training loop: data mix, AdamW + schedule, autocast, clipping, checkpoints with exact resume, logs, validation.
+
+Data order is a pure function of (seed, global step, batch slot), and the FMM sub-sampling generator is seeded from
+(seed, step, rank), so resuming from a checkpoint (model, optimiser, scheduler, scaler, RNG, step) reproduces the
+run exactly. Under torchrun each rank takes its own slots of the global batch.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import signal
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from matcher.errors import MatcherError
+from matcher.train import ddp
+from matcher.train.config import TrainConfig, config_to_dict
+from matcher.train.homography_data import HomographyPairs, PhotoCache, list_photos, split_photos
+from matcher.train.rgbd_data import RGBDPairs, read_pair_index, scan_scenes
+from matcher.train.step import TrainStep, collate
+from matcher.train.validate import evaluate_batches
+
+TRAIN_CKPT_FORMAT = "dm-vo-train-1"
+
+
+def build_model(cfg: TrainConfig) -> tuple[nn.Module, object]:
+    """DeepMatcher from the preset named in the config (plus overrides); optionally initialised from a checkpoint."""
+    from matcher.config import load_preset
+    from matcher.model import DeepMatcher
+
+    mcfg = load_preset(cfg.model.preset, cfg.model.overrides or None)
+    model = DeepMatcher(mcfg)
+    if cfg.model.init:
+        sd = load_model_state(cfg.model.init)
+        model.load_state_dict(sd)
+    return model, mcfg
+
+
+def load_model_state(path: str | Path) -> dict:
+    """Model state dict from a training checkpoint or a shipped checkpoint (weights_only)."""
+    p = Path(path)
+    if not p.is_file():
+        raise MatcherError(f"{p}: checkpoint not found")
+    ck = torch.load(p, map_location="cpu", weights_only=True)
+    if isinstance(ck, dict) and ck.get("format") == TRAIN_CKPT_FORMAT:
+        return ck["model"]
+    for k in ("state_dict", "model"):
+        if isinstance(ck, dict) and isinstance(ck.get(k), dict):
+            return {n: t.float() for n, t in ck[k].items()}
+    raise MatcherError(f"{p}: not a DeepMatcher checkpoint (no state dict found)")
+
+
+def lr_lambda(cfg: TrainConfig):
+    """Multiplier of the base lr at a step: linear warm-up from warmup_start, then cosine / step halving / constant."""
+    o = cfg.optim
+
+    def f(step: int) -> float:
+        if step < o.warmup_steps:
+            return o.warmup_start + (1.0 - o.warmup_start) * step / max(1, o.warmup_steps)
+        s = step - o.warmup_steps
+        if o.schedule == "cosine":
+            t = min(1.0, s / max(1, o.total_steps - o.warmup_steps))
+            return o.min_lr_ratio + (1 - o.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * t))
+        if o.schedule == "step":
+            return o.gamma ** (s // max(1, o.step_every))
+        if o.schedule == "constant":
+            return 1.0
+        raise MatcherError(f"optim.schedule '{o.schedule}': expected cosine, step or constant")
+
+    return f
+
+
+def make_optimizer(model: nn.Module, cfg: TrainConfig) -> torch.optim.Optimizer:
+    """AdamW; no weight decay on biases, norms and layer-scales (1-D parameters)."""
+    decay, no_decay = [], []
+    for _, p in model.named_parameters():
+        if p.requires_grad:
+            (decay if p.ndim >= 2 else no_decay).append(p)
+    groups = [{"params": decay, "weight_decay": cfg.optim.weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
+    return torch.optim.AdamW(groups, lr=cfg.optim.lr, betas=(0.9, 0.999))
+
+
+def resolve_device(cfg: TrainConfig) -> torch.device:
+    d = cfg.train.device
+    if d == "auto":
+        d = f"cuda:{ddp.local_rank()}" if torch.cuda.is_available() else "cpu"
+    elif d == "cuda":
+        d = f"cuda:{ddp.local_rank()}"
+    return torch.device(d)
+
+
+def autocast_factory(device: torch.device, amp: str):
+    """A zero-argument context factory for the configured mixed precision."""
+    if amp == "auto":
+        amp = "bf16"
+    if amp == "none":
+        return contextlib.nullcontext
+    dtype = {"bf16": torch.bfloat16, "fp16": torch.float16}.get(amp)
+    if dtype is None:
+        raise MatcherError(f"train.amp '{amp}': expected auto, bf16, fp16 or none")
+    if dtype == torch.float16 and device.type == "cpu":
+        raise MatcherError("train.amp fp16 is GPU-only; use bf16 on CPU")
+    return lambda: torch.autocast(device_type=device.type, dtype=dtype)
+
+
+def _resolve(p: str | None) -> str | None:
+    """Paths in configs are relative to the working directory; ``$DMVO_DATA`` replaces ``../shared/data``."""
+    if p is None:
+        return None
+    env = os.environ.get("DMVO_DATA")
+    if env and p.startswith("../shared/data"):
+        p = env + p[len("../shared/data"):]
+    return os.path.expandvars(os.path.expanduser(p))
+
+
+class DataMix:
+    """Training sources with mixing weights; ``batch(step, rank, world, bs)`` is deterministic."""
+
+    def __init__(self, sources: dict[str, object], weights: dict[str, float], seed: int) -> None:
+        self.names = [n for n in sources if weights.get(n, 0) > 0]
+        if not self.names:
+            raise MatcherError("data: no training source configured (photos_root, rgbd_roots or scannet_index)")
+        w = np.array([float(weights[n]) for n in self.names])
+        self.p = w / w.sum()
+        self.sources = sources
+        self.seed = seed
+
+    def slot(self, step: int, slot: int, width: int) -> dict:
+        rng = np.random.default_rng([self.seed, 3, step, slot])
+        name = self.names[int(rng.choice(len(self.names), p=self.p))]
+        return self.sources[name].sample(step * width + slot)
+
+    def batch(self, step: int, rank: int, world: int, bs: int) -> dict:
+        width = world * bs
+        return collate([self.slot(step, rank * bs + k, width) for k in range(bs)])
+
+
+def build_data(cfg: TrainConfig, log=print) -> tuple[DataMix, dict[str, list[dict]]]:
+    """Training mix and fixed validation batches per source."""
+    d = cfg.data
+    hw = (int(d.size[1]), int(d.size[0]))
+    sources: dict[str, object] = {}
+    val_sources: dict[str, object] = {}
+    if d.photos_root:
+        photos = list_photos(_resolve(d.photos_root))
+        train_p, val_p = split_photos(photos, d.val_fraction)
+        cache = PhotoCache(2 * max(hw))
+        sources["homography"] = HomographyPairs(train_p, hw, d.seed, d.homography, True, cache)
+        if val_p:
+            val_sources["homography"] = HomographyPairs(val_p, hw, d.seed + 1000, d.homography, True, PhotoCache(2 * max(hw)))
+        log(f"homography: {len(train_p)} train photos, {len(val_p)} held out")
+    if d.rgbd_roots:
+        recs = scan_scenes([_resolve(r) for r in d.rgbd_roots], d.rgbd)
+        sources["rgbd"] = RGBDPairs(recs, hw, d.seed, d.rgbd, True, "rgbd")
+        log(f"rgbd: {len(recs)} covisible training pairs")
+    if d.rgbd_val_roots:
+        vrecs = scan_scenes([_resolve(r) for r in d.rgbd_val_roots], d.rgbd)
+        if vrecs:
+            val_sources["rgbd"] = RGBDPairs(vrecs, hw, d.seed + 2000, d.rgbd, False, "rgbd")
+        log(f"rgbd val: {len(vrecs)} covisible pairs")
+    if d.scannet_index:
+        srecs = read_pair_index(_resolve(d.scannet_index), _resolve(d.scannet_root) or ".")
+        sources["scannet"] = RGBDPairs(srecs, hw, d.seed, d.rgbd, True, "scannet")
+        log(f"scannet: {len(srecs)} indexed pairs")
+    mix = DataMix(sources, d.mix, d.seed)
+    val: dict[str, list[dict]] = {}
+    bs = max(1, min(4, cfg.data.batch_size))
+    for name, src in val_sources.items():
+        samples = [src.sample(k) for k in range(cfg.train.val_pairs)]
+        val[name] = [collate(samples[k : k + bs]) for k in range(0, len(samples), bs)]
+    return mix, val
+
+
+def _to(batch: dict, device: torch.device) -> dict:
+    return {k: (v.to(device, non_blocking=True) if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
+
+
+def save_atomic(obj: dict, path: Path) -> None:
+    """torch.save to a temporary file beside ``path``, then rename (never a half-written checkpoint)."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+class Trainer:
+    """Owns model, optimiser, schedule, data and logging for one run directory."""
+
+    def __init__(self, cfg: TrainConfig, out: str | Path, resume: bool = False, log=None) -> None:
+        self.cfg = cfg
+        self.out = Path(out)
+        self.rank, self.world = ddp.rank(), ddp.world_size()
+        self.is_main = self.rank == 0
+        self._log = log or (lambda s: print(s, flush=True))
+        if self.is_main:
+            self.out.mkdir(parents=True, exist_ok=True)
+        torch.set_num_threads(max(1, cfg.train.threads))
+        try:
+            import cv2
+
+            cv2.setNumThreads(1)
+        except ImportError:  # pragma: no cover
+            pass
+        self.device = resolve_device(cfg)
+        torch.manual_seed(cfg.data.seed)
+        self.model, self.mcfg = build_model(cfg)
+        self.model.to(self.device)
+        self.step_mod = TrainStep(self.model, cfg.loss, cfg.train.fine_percent, cfg.train.fine_pad_min, cfg.train.psi)
+        self.wrapped = ddp.wrap(self.step_mod, self.device) if self.world > 1 else self.step_mod
+        self.opt = make_optimizer(self.model, cfg)
+        self.sched = torch.optim.lr_scheduler.LambdaLR(self.opt, lr_lambda(cfg))
+        self.autocast = autocast_factory(self.device, cfg.train.amp)
+        amp = "bf16" if cfg.train.amp == "auto" else cfg.train.amp
+        self.scaler = torch.amp.GradScaler(self.device.type, enabled=(amp == "fp16"))
+        self.step = 0
+        self.best_score = -1.0
+        self.best_step = -1
+        self.mix: DataMix | None = None
+        self.val: dict[str, list[dict]] = {}
+        if resume:
+            self.load(self.out / "last.pt")
+
+    def log(self, s: str) -> None:
+        if self.is_main:
+            self._log(s)
+
+    # ---- checkpoints -------------------------------------------------------------------------------------------
+    def state(self) -> dict:
+        return {
+            "format": TRAIN_CKPT_FORMAT,
+            "step": self.step,
+            "model": self.model.state_dict(),
+            "optimizer": self.opt.state_dict(),
+            "scheduler": self.sched.state_dict(),
+            "scaler": self.scaler.state_dict(),
+            "rng_torch": torch.get_rng_state(),
+            "best_score": self.best_score,
+            "best_step": self.best_step,
+            "preset": self.cfg.model.preset,
+            "preset_overrides": dict(self.cfg.model.overrides or {}),
+            "train_config": json.loads(json.dumps(config_to_dict(self.cfg), default=str)),
+        }
+
+    def save(self, name: str = "last.pt") -> Path:
+        p = self.out / name
+        if self.is_main:
+            save_atomic(self.state(), p)
+        return p
+
+    def load(self, path: Path) -> None:
+        if not path.is_file():
+            raise MatcherError(f"{path}: no checkpoint to resume from; run without --resume first")
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+        if ck.get("format") != TRAIN_CKPT_FORMAT:
+            raise MatcherError(f"{path}: not a training checkpoint (format {ck.get('format')!r})")
+        self.model.load_state_dict(ck["model"])
+        self.opt.load_state_dict(ck["optimizer"])
+        self.sched.load_state_dict(ck["scheduler"])
+        self.sched.lr_lambdas = [lr_lambda(self.cfg)] * len(self.opt.param_groups)  # a changed schedule applies
+        for g, lam in zip(self.opt.param_groups, self.sched.lr_lambdas):
+            g["lr"] = g["initial_lr"] * lam(self.sched.last_epoch)
+        self.scaler.load_state_dict(ck["scaler"]) if ck.get("scaler") else None
+        torch.set_rng_state(ck["rng_torch"])
+        self.step = int(ck["step"])
+        self.best_score = float(ck.get("best_score", -1.0))
+        self.best_step = int(ck.get("best_step", -1))
+        self.log(f"resumed from {path} at step {self.step} (best score {self.best_score:.4f} @ {self.best_step})")
+
+    # ---- one step ----------------------------------------------------------------------------------------------
+    def generator(self, step: int) -> torch.Generator:
+        g = torch.Generator()
+        g.manual_seed(int(self.cfg.data.seed) * 1_000_003 + step * 97 + self.rank)
+        return g
+
+    def train_step(self, batch: dict) -> dict:
+        """Forward, backward, clip, optimiser and scheduler step; returns float metrics."""
+        self.model.train()
+        batch = _to(batch, self.device)
+        self.opt.zero_grad(set_to_none=True)
+        with self.autocast():
+            losses = self.wrapped(batch, self.generator(self.step))
+        self.scaler.scale(losses["loss"]).backward()
+        self.scaler.unscale_(self.opt)
+        gn = torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.optim.clip)
+        self.scaler.step(self.opt)
+        self.scaler.update()
+        self.sched.step()
+        self.step += 1
+        out = {k: float(v.detach()) for k, v in losses.items()}
+        out["grad_norm"] = float(gn)
+        out["lr"] = self.opt.param_groups[0]["lr"]
+        return out
+
+    # ---- validation --------------------------------------------------------------------------------------------
+    def validate(self) -> dict:
+        res: dict = {"type": "val", "step": self.step}
+        scores = []
+        for name, batches in self.val.items():
+            m = evaluate_batches(self.model, [_to(b, self.device) for b in batches], self.autocast)
+            res[name] = m
+            scores.append(m["score"])
+        res["score"] = float(np.mean(scores)) if scores else 0.0
+        return res
+
+    # ---- loop --------------------------------------------------------------------------------------------------
+    def fit(self, max_steps: int | None = None, time_budget_min: float | None = None) -> dict:
+        cfg = self.cfg
+        if self.mix is None:
+            self.mix, self.val = build_data(cfg, self.log)
+        stop_at = max_steps if max_steps is not None else cfg.optim.total_steps
+        t_start = time.time()
+        deadline = t_start + 60 * time_budget_min if time_budget_min else None
+        last_ckpt = time.time()
+        stop = {"flag": False}
+
+        def _sig(*_):
+            stop["flag"] = True
+
+        old = None
+        if threading_main():
+            old = signal.signal(signal.SIGTERM, _sig)
+        metrics_f = open(self.out / "metrics.jsonl", "a") if self.is_main else None
+        bs = cfg.data.batch_size
+        pool = ThreadPoolExecutor(1)
+        fut = pool.submit(self.mix.batch, self.step, self.rank, self.world, bs)
+        acc: dict[str, float] = {}
+        n_acc = 0
+        t_int = time.time()
+        bar = _progress(self.is_main, self.step, stop_at)
+        last_val: dict = {}
+        try:
+            while self.step < stop_at and not stop["flag"]:
+                if deadline and time.time() > deadline:
+                    self.log("time budget reached")
+                    break
+                batch = fut.result()
+                if self.step + 1 < stop_at:
+                    fut = pool.submit(self.mix.batch, self.step + 1, self.rank, self.world, bs)
+                m = self.train_step(batch)
+                for k, v in m.items():
+                    acc[k] = acc.get(k, 0.0) + v
+                n_acc += 1
+                bar.update(1)
+                if self.step % cfg.train.log_every == 0 and self.is_main:
+                    rec = {"type": "train", "step": self.step, **{k: v / n_acc for k, v in acc.items()}}
+                    rec["sec_per_step"] = (time.time() - t_int) / n_acc
+                    rec["time"] = time.time()
+                    metrics_f.write(json.dumps(rec) + "\n")
+                    metrics_f.flush()
+                    bar.set_postfix(loss=f"{rec['loss']:.3f}", s_it=f"{rec['sec_per_step']:.2f}")
+                    acc, n_acc, t_int = {}, 0, time.time()
+                if self.val and self.step % cfg.train.val_every == 0:
+                    last_val = self._validate_and_keep(metrics_f)
+                if time.time() - last_ckpt > 60 * cfg.train.ckpt_every_min:
+                    self.save()
+                    last_ckpt = time.time()
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+            bar.close()
+            self.save()
+            if self.is_main and metrics_f:
+                metrics_f.close()
+                if cfg.train.plot:
+                    plot_metrics(self.out / "metrics.jsonl", self.out / "loss.png")
+            if old is not None:
+                signal.signal(signal.SIGTERM, old)
+        self.log(f"stopped at step {self.step}; checkpoint {self.out / 'last.pt'}")
+        return last_val
+
+    def _validate_and_keep(self, metrics_f) -> dict:
+        res = self.validate()
+        if self.is_main:
+            metrics_f.write(json.dumps(res) + "\n")
+            metrics_f.flush()
+            parts = [f"{n}: {res[n]['coarse_within1']:.3f} within1, {res[n]['final_matches']:.0f} matches, "
+                     f"fine med {res[n]['fine_err_median']:.2f}px, prec3 {res[n]['fine_prec3px']:.3f}"
+                     for n in self.val]
+            self.log(f"[val step {self.step}] score {res['score']:.4f} | " + " | ".join(parts))
+            if res["score"] > self.best_score:
+                self.best_score, self.best_step = res["score"], self.step
+                self.save("best.pt")
+            if self.cfg.train.plot:
+                plot_metrics(self.out / "metrics.jsonl", self.out / "loss.png")
+        return res
+
+
+def threading_main() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
+
+
+def _progress(enabled: bool, start: int, total: int):
+    from tqdm import tqdm
+
+    tty = sys.stderr.isatty()
+    return tqdm(total=total, initial=start, disable=not enabled, mininterval=1.0 if tty else 60.0, desc="train",
+                dynamic_ncols=True)
+
+
+def plot_metrics(jsonl: Path, png: Path) -> None:
+    """Loss terms (train, smoothed) and validation metrics vs step, written atomically."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tr, va = [], []
+    for line in jsonl.read_text().splitlines():
+        try:
+            r = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        (tr if r.get("type") == "train" else va).append(r)
+    if not tr:
+        return
+    fig, ax = plt.subplots(1, 2, figsize=(12, 4.5))
+    steps = [r["step"] for r in tr]
+    for k in ("loss", "loss_m", "loss_r", "loss_c"):
+        ax[0].plot(steps, [r[k] for r in tr], label=k, lw=1)
+    ax[0].set_yscale("log")
+    ax[0].set_xlabel("step")
+    ax[0].set_title("training loss")
+    ax[0].legend()
+    for src in sorted({k for r in va for k, v in r.items() if isinstance(v, dict)}):
+        vs = [r for r in va if src in r]
+        st = [r["step"] for r in vs]
+        ax[1].plot(st, [r[src]["coarse_within1"] for r in vs], label=f"{src} coarse within 1 cell")
+        ax[1].plot(st, [r[src]["fine_prec3px"] for r in vs], label=f"{src} fine < 3 px")
+        ax[1].plot(st, [r[src]["fine_prec1px"] for r in vs], "--", label=f"{src} fine < 1 px")
+    ax[1].set_ylim(0, 1)
+    ax[1].set_xlabel("step")
+    ax[1].set_title("validation")
+    if va:
+        ax[1].legend(fontsize=8)
+    fig.tight_layout()
+    tmp = png.with_name(f".{png.stem}.tmp.png")
+    fig.savefig(tmp, dpi=90)
+    plt.close(fig)
+    os.replace(tmp, png)

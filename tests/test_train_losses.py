@@ -1,0 +1,80 @@
+"""Loss values (spec §5) against hand-computed numbers on constructed inputs."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from matcher.train.losses import LossConfig, confidence_loss, focal_matching_loss, offset_loss, total_loss
+
+
+def test_focal_loss_hand_computed_with_denominators():
+    G = torch.tensor([[[0.8, 0.1, 0.05], [0.2, 0.6, 0.1]]])
+    E = torch.tensor([[[True, False, False], [False, True, False]]])
+    a, g = 0.25, 2.0
+    pos = [0.8, 0.6]
+    neg = [0.1, 0.05, 0.2, 0.1]
+    lp = sum(-a * (1 - x) ** g * math.log(x) for x in pos) / 2  # |E| = 2
+    ln = sum(-(1 - a) * x**g * math.log(1 - x) for x in neg) / 4  # Nneg = 6 - 2
+    assert math.isclose(float(focal_matching_loss(G, E)), lp + ln, rel_tol=1e-6)
+
+
+def test_focal_loss_mask_excludes_padded_entries():
+    G = torch.tensor([[[0.8, 0.1, 0.9], [0.2, 0.6, 0.9]]])
+    E = torch.tensor([[[True, False, False], [False, True, False]]])
+    mask = torch.tensor([[[True, True, False], [True, True, False]]])  # column 2 padded
+    a, g = 0.25, 2.0
+    lp = sum(-a * (1 - x) ** g * math.log(x) for x in (0.8, 0.6)) / 2
+    ln = sum(-(1 - a) * x**g * math.log(1 - x) for x in (0.1, 0.2)) / 2
+    assert math.isclose(float(focal_matching_loss(G, E, mask)), lp + ln, rel_tol=1e-6)
+
+
+def test_focal_loss_empty_E_is_negatives_only():
+    G = torch.tensor([[[0.5, 0.5]]])
+    E = torch.zeros(1, 1, 2, dtype=torch.bool)
+    ln = -(0.75) * 0.25 * math.log(0.5)
+    assert math.isclose(float(focal_matching_loss(G, E)), ln, rel_tol=1e-6)
+
+
+def test_offset_loss_uses_positives_and_normalised_units():
+    off = torch.tensor([[0.5, 0.0], [1.0, 1.0], [9.0, 9.0]])
+    dgt = torch.tensor([[4.0, 0.0], [0.0, 4.0], [0.0, 0.0]])  # /4 -> (1,0), (0,1)
+    y = torch.tensor([True, True, False])
+    expect = ((0.5 - 1) ** 2 + 0 + (1 - 0) ** 2 + (1 - 1) ** 2) / 2  # K+ = 2
+    assert math.isclose(float(offset_loss(off, dgt, y)), expect, rel_tol=1e-6)
+    assert float(offset_loss(off, dgt, torch.zeros(3, dtype=torch.bool))) == 0.0
+
+
+def test_confidence_loss_mean_over_labelled():
+    logits = torch.tensor([0.0, 2.0, -1.0, 5.0])
+    y = torch.tensor([True, False, False, True])
+    valid = torch.tensor([True, True, True, False])
+    sig = lambda z: 1 / (1 + math.exp(-z))  # noqa: E731
+    expect = -(math.log(sig(0.0)) + math.log(1 - sig(2.0)) + math.log(1 - sig(-1.0))) / 3
+    assert math.isclose(float(confidence_loss(logits, y, valid)), expect, rel_tol=1e-6)
+
+
+def test_total_weights_beta_phi():
+    G = torch.tensor([[[0.8, 0.2], [0.3, 0.7]]])
+    E = torch.eye(2, dtype=torch.bool)[None]
+    off = torch.tensor([[0.1, 0.2]])
+    logits = torch.tensor([0.3])
+    d = torch.tensor([[1.0, 1.0]])
+    v = torch.tensor([True])
+    y = torch.tensor([True])
+    out = total_loss(G, E, None, off, logits, d, v, y, LossConfig())
+    expect = out["loss_m"] + 0.2 * out["loss_r"] + 0.2 * out["loss_c"]
+    assert torch.isclose(out["loss"], expect)
+    assert math.isclose(float(out["loss_r"]), (0.1 - 0.25) ** 2 + (0.2 - 0.25) ** 2, rel_tol=1e-5)
+
+
+def test_fused_focal_path_matches_dense_masked_path():
+    torch.manual_seed(0)
+    G = torch.rand(2, 30, 40).clamp(0.01, 0.99).requires_grad_()
+    E = torch.rand(2, 30, 40) > 0.97
+    l1 = focal_matching_loss(G, E)
+    (g1,) = torch.autograd.grad(l1, G)
+    l2 = focal_matching_loss(G, E, torch.ones_like(E))
+    (g2,) = torch.autograd.grad(l2, G)
+    assert torch.allclose(l1, l2, atol=1e-6) and torch.allclose(g1, g2, rtol=1e-4, atol=1e-7)
