@@ -257,7 +257,7 @@ class Frontend:
         intr0, intr1 = kf.frame.intrinsics, frame.intrinsics
         tv = estimate_relative_pose(m.kpts0, m.kpts1, m.confidence, intr0, intr1, self.tv_cfg)
         if not tv.ok or tv.num_inliers < self.cfg.min_track_inliers:
-            return None
+            return self._pnp_only(kf, frame, m, tv)
         k0, k1 = m.kpts0[tv.inliers], m.kpts1[tv.inliers]
         z = self._structure_depth(kf, k0)
         known = z > 0
@@ -282,6 +282,22 @@ class Frontend:
         if s > 0:
             return _Relative(invert_pose(make_pose(tv.R, tv.t * s)), tv.num_inliers, tv.rms_px, tv, m, tv.inliers, "ratio")
         return None
+
+    def _pnp_only(self, kf: _Keyframe, frame: Frame, m: Matches, tv: TwoViewResult) -> _Relative | None:
+        """No usable essential matrix (tiny or degenerate motion): PnP RANSAC on every match with known depth."""
+        if len(m) < self.cfg.min_track_inliers:
+            return None
+        z = self._structure_depth(kf, m.kpts0)
+        known = z > 0
+        if known.sum() < max(self.pnp_cfg.min_inliers, self.cfg.min_track_inliers):
+            return None
+        X3 = backproject(normalize_points(m.kpts0[known], kf.frame.intrinsics), z[known])
+        pnp = solve_pnp(X3, m.kpts1[known], frame.intrinsics, self.pnp_cfg)
+        if not pnp.ok or pnp.num_inliers < self.cfg.min_track_inliers:
+            return None
+        inl = np.zeros(len(m), bool)
+        inl[np.flatnonzero(known)[pnp.inliers]] = True
+        return _Relative(invert_pose(make_pose(pnp.R, pnp.t)), pnp.num_inliers, pnp.rms_px, tv, m, inl, "pnp")
 
     # ----- keyframes ---------------------------------------------------------------------------------
     def _needs_keyframe(self, kf: _Keyframe, rel: _Relative, frame: Frame) -> bool:

@@ -74,6 +74,7 @@ class PoseGraph:
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(self.config.relinearize_threshold)
         params.relinearizeSkip = self.config.relinearize_skip
+        params.setFactorization("QR")
         self._isam = gtsam.ISAM2(params)
         self._all = gtsam.NonlinearFactorGraph()  # every factor with its robust kernel
         self._plain = gtsam.NonlinearFactorGraph()  # the same factors with Gaussian noise, for GNC

@@ -146,7 +146,6 @@ def test_matching_score_with_depth(tmp_path):
     rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u, float)], -1)
     n = np.array([0.5, 0.0, 1.0]) / np.linalg.norm([0.5, 0, 1])
     z = np.where(u < W // 2, 3.0, 2.0 / (rays @ n))
-    cv2.imwrite(str(images / "p0_0.png.depth.png"), (z * 1000).astype(np.uint16))
     ddir = tmp_path / "depth"
     ddir.mkdir()
     cv2.imwrite(str(ddir / "p0_0.png"), (z * 1000).astype(np.uint16))

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from dm_vo.errors import DmVoError
-from dm_vo.sources import open_source
+from dm_vo.sources import SourceConfig, open_source
 from dm_vo.sources.mcap_source import LogChannel, LogFrameSource, LogMessage
-from dm_vo.transforms import make_pose, quat_to_rot, rot_to_quat
+from dm_vo.transforms import make_pose, rot_to_quat
 
 W, H = 64, 48
 K = (50.0, 52.0, 31.5, 23.5)
@@ -136,10 +136,7 @@ def write_ros2(path, n=4, *, encoding="mono8", info=True, t0=2_000_000_000_000, 
                     "binning_x": 0, "binning_y": 0,
                     "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False}}, log_time=ns)
             gray = cv2.cvtColor(textured(i), cv2.COLOR_BGR2GRAY)
-            if encoding == "mono8":
-                data, step = gray.tobytes(), W
-            else:
-                data, step = gray.tobytes(), W
+            data, step = gray.tobytes(), W
             w.write_message("/cam/image_raw", s_img, {"header": hdr, "height": H, "width": W, "encoding": encoding,
                                                       "is_bigendian": 0, "step": step, "data": data}, log_time=ns + 1)
             T = gt_pose(i)
@@ -311,7 +308,7 @@ def test_streams_lazily():
         def first_messages(self, topic):
             return iter(())
 
-    src = LogFrameSource(Backend(), open_source.__globals__["SourceConfig"](intrinsics="50,50,31.5,23.5"))
+    src = LogFrameSource(Backend(), SourceConfig(intrinsics="50,50,31.5,23.5"))
     it = iter(src)
     first = next(it)
     assert first.index == 0 and len(consumed) <= 2

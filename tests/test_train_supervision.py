@@ -145,3 +145,11 @@ def test_homography_warp_rejects_outside_and_behind():
     p = np.array([[5.0, 5.0], [20.0, 5.0]])
     q, v = warp_homography(p, H, HW)
     assert v[0] and not v[1]  # w = 1 - 0.1*20 < 0: behind
+
+
+def test_token_centers_agree_with_network_geometry():
+    geometry = __import__("pytest").importorskip("matcher.geometry")
+    ours = token_centers_np(HWC)
+    theirs = geometry.token_centers(HWC)
+    theirs = theirs.numpy() if hasattr(theirs, "numpy") else np.asarray(theirs)
+    assert np.allclose(ours, theirs)

@@ -266,7 +266,9 @@ def _run_with_ray(jobs: list[SceneJob], address: str, runner: Runner):
         import ray
     except ImportError:
         raise DmVoError("--ray: the ray package is not installed; `pip install ray` (or dm-vo[ray]) or drop --ray") from None
-    env = {"env_vars": {"PYTHONPATH": str(REPO_ROOT)}}
+    # Workers import dm_vo (and the runner) from this checkout plus whatever PYTHONPATH the caller has.
+    pypath = str(REPO_ROOT) + (os.pathsep + os.environ["PYTHONPATH"] if os.environ.get("PYTHONPATH") else "")
+    env = {"env_vars": {"PYTHONPATH": pypath}}
     started = False
     if not ray.is_initialized():
         try:

@@ -17,7 +17,6 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
-from scipy.optimize import least_squares
 
 from dm_vo.types import Intrinsics
 
@@ -35,7 +34,7 @@ class TwoViewConfig:
     min_matches: int = 12
     min_inliers: int = 12
     refine: bool = True  # confidence-weighted robust refinement of (R, t)
-    refine_max_evals: int = 60
+    refine_iters: int = 8
     huber_px: float = 1.0
     rotation_parallax_deg: float = 0.3  # median compensated parallax below this: treat as pure rotation
     gric_sigma_px: float = 0.7  # noise level assumed by GRIC model selection
@@ -162,7 +161,8 @@ def _find_essential(x0: np.ndarray, x1: np.ndarray, thr: float, cfg: TwoViewConf
 def _recover_pose(E: np.ndarray, x0: np.ndarray, x1: np.ndarray, mask: np.ndarray):
     """cv2.recoverPose on normalised points; returns (R, t, cheirality-consistent inlier mask) or None."""
     try:
-        n, R, t, m = cv2.recoverPose(E, x0, x1, np.eye(3), mask=mask.astype(np.uint8).reshape(-1, 1).copy())
+        # A large distance threshold: with a small baseline, unit-baseline depths are legitimately far.
+        n, R, t, m, _ = cv2.recoverPose(E, x0, x1, np.eye(3), distanceThresh=1e7, mask=mask.astype(np.uint8).reshape(-1, 1).copy())
     except cv2.error:
         return None
     if n <= 0:
@@ -178,29 +178,84 @@ def _tangent_basis(t: np.ndarray) -> np.ndarray:
     return np.column_stack((b1, b2))
 
 
+def _sampson_h(E: np.ndarray, h0: np.ndarray, h1: np.ndarray) -> np.ndarray:
+    """Sampson distances for homogeneous points (precomputed, for the refinement's inner loop)."""
+    Ex0 = h0 @ E.T
+    Etx1 = h1 @ E
+    num = np.einsum("ij,ij->i", h1, Ex0)
+    den = Ex0[:, 0] ** 2 + Ex0[:, 1] ** 2 + Etx1[:, 0] ** 2 + Etx1[:, 1] ** 2
+    return num / np.sqrt(np.maximum(den, 1e-30))
+
+
+def _huber_cost(a: np.ndarray, k: float) -> float:
+    return float(np.sum(np.where(a <= k, 0.5 * a * a, k * (a - 0.5 * k))))
+
+
 def refine_pose_weighted(
     R: np.ndarray, t: np.ndarray, x0: np.ndarray, x1: np.ndarray, weights: np.ndarray, scale_px: float,
-    huber_px: float = 1.0, max_evals: int = 60,
+    huber_px: float = 1.0, max_iters: int = 8,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Robust (Huber) least squares on the confidence-weighted Sampson error over (R, unit t).
+    """IRLS (Gauss-Newton) on the Sampson error over (R, unit t), weights = confidence x Huber.
 
-    Equivalent to IRLS with weights ``confidence * huber(r)``; t stays on the unit sphere (2 dof).
+    t stays on the unit sphere (2 dof in its tangent plane); each iteration re-linearises at the new pose.
     """
     t = t / np.linalg.norm(t)
-    B = _tangent_basis(t)
-    sw = np.sqrt(np.clip(weights, 1e-3, None))
+    sw = np.sqrt(np.clip(np.asarray(weights, np.float64), 1e-3, None)) * scale_px
+    h0 = np.column_stack((x0, np.ones(len(x0))))
+    h1 = np.column_stack((x1, np.ones(len(x1))))
+    eps = 1e-7
+    eye5 = np.eye(5)
 
-    def pose(p):
-        dR, _ = cv2.Rodrigues(p[:3])
-        tn = t + B @ p[3:]
-        return dR @ R, tn / np.linalg.norm(tn)
+    def resid(Rp, tp):
+        return sw * _sampson_h(_skew(tp) @ Rp, h0, h1)
 
-    def resid(p):
-        Rp, tp = pose(p)
-        return sw * sampson_errors(essential_from_pose(Rp, tp), x0, x1) * scale_px
+    def step(Rc, tc, B, p):
+        dR, _ = cv2.Rodrigues(p[:3].reshape(3, 1))
+        tn = tc + B @ p[3:]
+        return dR @ Rc, tn / np.linalg.norm(tn)
 
-    sol = least_squares(resid, np.zeros(5), loss="huber", f_scale=huber_px, max_nfev=max_evals, method="trf")
-    return pose(sol.x)
+    r = resid(R, t)
+    cost = _huber_cost(np.abs(r), huber_px)
+    for _ in range(max_iters):
+        B = _tangent_basis(t)
+        J = np.empty((len(r), 5))
+        for k in range(5):
+            J[:, k] = (resid(*step(R, t, B, eps * eye5[k])) - r) / eps
+        a = np.abs(r)
+        wh = np.where(a <= huber_px, 1.0, huber_px / np.maximum(a, 1e-12))
+        A = J.T @ (wh[:, None] * J)
+        try:
+            delta = -np.linalg.solve(A + 1e-9 * np.trace(A) * eye5, J.T @ (wh * r))
+        except np.linalg.LinAlgError:
+            break
+        R_new, t_new = step(R, t, B, delta)
+        r_new = resid(R_new, t_new)
+        cost_new = _huber_cost(np.abs(r_new), huber_px)
+        if cost_new >= cost:
+            break
+        converged = cost - cost_new < 1e-6 * cost
+        R, t, r, cost = R_new, t_new, r_new, cost_new
+        if converged:
+            break
+    return R, t
+
+
+def _cheirality(R: np.ndarray, t: np.ndarray, x0: np.ndarray, x1: np.ndarray) -> np.ndarray:
+    """Points triangulated in front of both cameras (midpoint method, no distance limit)."""
+    f0 = np.column_stack((x0, np.ones(len(x0))))
+    f1 = np.column_stack((x1, np.ones(len(x1))))
+    a = f0 @ R.T  # camera-0 rays in camera-1 frame: lambda0 * a + t = lambda1 * f1
+    # Solve [a, -f1] [l0, l1]^T = -t per point (least squares, 2x2 normal equations).
+    aa = np.einsum("ij,ij->i", a, a)
+    bb = np.einsum("ij,ij->i", f1, f1)
+    ab = np.einsum("ij,ij->i", a, f1)
+    at = a @ t
+    bt = f1 @ t
+    det = aa * bb - ab * ab
+    det = np.where(np.abs(det) < 1e-15, 1e-15, det)
+    l0 = (-at * bb + ab * bt) / det
+    l1 = (aa * bt - ab * at) / det
+    return (l0 > 0) & (l1 > 0)
 
 
 def estimate_relative_pose(
@@ -254,13 +309,10 @@ def estimate_relative_pose(
     R, t, inl = rec
     if cfg.refine and inl.sum() >= 8:
         relaxed = np.abs(sampson_errors(essential_from_pose(R, t), x0, x1)) < 2 * thr
-        R, t = refine_pose_weighted(R, t, x0[relaxed], x1[relaxed], w[relaxed], focal, cfg.huber_px, cfg.refine_max_evals)
-        E = essential_from_pose(R, t)
-        inl = np.abs(sampson_errors(E, x0, x1)) < thr
-        rec = _recover_pose(E, x0, x1, inl)
-        if rec is None or int(rec[2].sum()) < cfg.min_inliers:
+        R, t = refine_pose_weighted(R, t, x0[relaxed], x1[relaxed], w[relaxed], focal, cfg.huber_px, cfg.refine_iters)
+        inl = (np.abs(sampson_errors(essential_from_pose(R, t), x0, x1)) < thr) & _cheirality(R, t, x0, x1)
+        if int(inl.sum()) < cfg.min_inliers:
             return TwoViewResult(False, inliers=empty, reason="refinement lost the inliers")
-        inl = rec[2]
     E = essential_from_pose(R, t)
     e_err = np.abs(sampson_errors(E, x0, x1))
     # GRIC on the essential inliers: is a homography (rotation or plane) the better explanation?

@@ -22,7 +22,6 @@ __all__ = ["FrameSource", "SourceConfig", "open_source", "detect_format"]
 def detect_format(path: str | Path) -> str:
     """"mcap", "bag", "scannet", "tum" or "folder" for ``path``; DmVoError if it is none of them."""
     from dm_vo.sources.mcap_source import MCAP_MAGIC
-    from dm_vo.sources.ros1_bag import BAG_MAGIC
     from dm_vo.sources.scannet import is_scannet_dir
     from dm_vo.sources.tum import is_tum_dir
 

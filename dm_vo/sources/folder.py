@@ -5,6 +5,11 @@ Intrinsics: ``--intrinsics`` (numbers or a file), else ``intrinsics.txt`` in the
 Timestamps, first that applies: ``timestamps.txt`` (one time per image in name order, or "time name" lines),
 file names that are numbers (TUM style ``1341847980.722988.png``), else index / fps (30 by default).
 Ground truth: ``groundtruth.tum`` (TUM trajectory) associated by nearest time within ``gt_tolerance_s``.
+Depth: ``depth/<same stem>.png`` (uint16 mm) when present, paired by name.
+
+The synthetic writer's layout (docs/formats.md) also works: ``OUT/images/*`` with ``OUT/depth/``,
+``OUT/intrinsics.txt``, ``OUT/timestamps.txt`` and ``OUT/groundtruth.tum``; open either ``OUT`` or
+``OUT/images`` (side files are then looked up beside the images first, then one level up).
 """
 
 from __future__ import annotations
@@ -30,14 +35,18 @@ from dm_vo.sources.intrinsics import INTRINSICS_FILE_NAMES, CameraSpec, load_int
 _NUMBER = re.compile(r"[0-9]+(\.[0-9]+)?")
 
 
-def find_intrinsics(folder: Path, cfg: SourceConfig, what: str) -> CameraSpec:
-    """``--intrinsics`` if given, else an intrinsics file in ``folder``; DmVoError when there is neither."""
+IMAGE_DIR_NAMES = ("images", "image", "rgb", "color", "colour")
+
+
+def find_intrinsics(folder: Path, cfg: SourceConfig, what: str, side_dirs: list[Path] | None = None) -> CameraSpec:
+    """``--intrinsics`` if given, else an intrinsics file in ``folder`` (or ``side_dirs``); DmVoError if neither."""
     spec = resolve_intrinsics_arg(cfg.intrinsics)
     if spec is not None:
         return spec
-    for name in INTRINSICS_FILE_NAMES:
-        if (folder / name).is_file():
-            return load_intrinsics_file(folder / name)
+    for d in side_dirs or [folder]:
+        for name in INTRINSICS_FILE_NAMES:
+            if (d / name).is_file():
+                return load_intrinsics_file(d / name)
     raise DmVoError(
         f"{folder}: no camera intrinsics for this {what}; pass --intrinsics fx,fy,cx,cy[,k1,k2,p1,p2,k3] "
         "or write 'fx fy cx cy' into intrinsics.txt beside the images"
@@ -70,10 +79,14 @@ def _read_timestamps(path: Path, images: list[Path]) -> np.ndarray:
     return np.array(plain)
 
 
-def folder_timestamps(folder: Path, images: list[Path], fps: float) -> tuple[np.ndarray, str]:
+def _side_file(dirs: list[Path], name: str) -> Path | None:
+    return next((d / name for d in dirs if (d / name).is_file()), None)
+
+
+def folder_timestamps(side_dirs: list[Path], images: list[Path], fps: float) -> tuple[np.ndarray, str]:
     """Timestamps for the (sorted) images and where they came from."""
-    ts_file = folder / "timestamps.txt"
-    if ts_file.is_file():
+    ts_file = _side_file(side_dirs, "timestamps.txt")
+    if ts_file is not None:
         return _read_timestamps(ts_file, images), "timestamps.txt"
     stems = [p.name[: -len(p.suffix)] for p in images]
     if stems and all(_NUMBER.fullmatch(s) and "." in s for s in stems):
@@ -87,10 +100,16 @@ def ImageFolderSource(folder: str | Path, cfg: SourceConfig | None = None) -> Fi
     folder = Path(folder)
     if not folder.is_dir():
         raise DmVoError(f"{folder}: no such folder; check the path")
+    img_dir, side_dirs = folder, [folder]
     images = list_images(folder)
+    if not images and (folder / "images").is_dir():
+        img_dir = folder / "images"
+        images = list_images(img_dir)
+    elif folder.name.lower() in IMAGE_DIR_NAMES:
+        side_dirs = [folder, folder.parent]
     if not images:
         raise DmVoError(f"{folder}: no images (png, jpg, jpeg, bmp, tif) in the folder; point at the folder with the images")
-    ts, _ = folder_timestamps(folder, images, cfg.fps)
+    ts, _ = folder_timestamps(side_dirs, images, cfg.fps)
     entries = [FileEntry(p, float(t), i) for i, (p, t) in enumerate(zip(images, ts))]
     entries = select_entries(entries, cfg)
     keep, _ = check_image_files([e.image for e in entries], cfg.on_bad_frame, str(folder))
@@ -100,10 +119,21 @@ def ImageFolderSource(folder: str | Path, cfg: SourceConfig | None = None) -> Fi
     mask = monotonic_keep(np.array([e.timestamp for e in entries]), [e.image.name for e in entries],
                           cfg.on_nonmonotonic, str(folder))
     entries = [e for e, k in zip(entries, mask) if k]
-    camera = find_intrinsics(folder, cfg, "image folder")
+    camera = find_intrinsics(folder, cfg, "image folder", side_dirs)
+    has_depth = False
+    depth_dir = next((d / "depth" for d in side_dirs if (d / "depth").is_dir() and d / "depth" != img_dir), None)
+    if cfg.use_depth and depth_dir is not None:
+        for e in entries:
+            e.depth = depth_dir / (e.image.stem + ".png")
+            if not e.depth.is_file():
+                raise DmVoError(
+                    f"{folder}: depth/colour count mismatch: no {depth_dir.name}/{e.depth.name} for {e.image.name}; "
+                    "add the missing depth images or set use_depth=false to run without depth"
+                )
+        has_depth = True
     has_gt = False
-    gt_file = folder / "groundtruth.tum"
-    if gt_file.is_file():
+    gt_file = _side_file(side_dirs, "groundtruth.tum")
+    if gt_file is not None:
         from dm_vo.trajectory_io import read_tum
 
         gt = read_tum(gt_file)
@@ -111,4 +141,4 @@ def ImageFolderSource(folder: str | Path, cfg: SourceConfig | None = None) -> Fi
         for e, j in zip(entries, idx):
             e.gt_pose = gt.poses[j].copy() if j >= 0 else None
         has_gt = bool(np.any(idx >= 0))
-    return FileFrameSource(folder, entries, camera, cfg, has_gt=has_gt)
+    return FileFrameSource(folder, entries, camera, cfg, has_depth=has_depth, has_gt=has_gt)

@@ -71,14 +71,15 @@ def _segments(rng: np.random.Generator, n: int, cfg: TrajectoryConfig) -> tuple[
             vt[s:s + L] *= ramp
             vr[s:s + L] *= ramp
             n_fast -= L
+    # pure rotation in the first half, static in the second, so the two never overlap
     if cfg.pure_rotation and n >= 20:
         L = max(5, n // 6)
-        s = int(rng.integers(n // 6, max(n // 6 + 1, n - L - n // 6)))
+        s = int(rng.integers(n // 10, max(n // 10 + 1, n // 2 - L)))
         vt[s:s + L] = 0.0
         vr[s:s + L] *= 1.5
     if cfg.static and n >= 20:
         L = max(4, n // 10)
-        s = int(rng.integers(n // 10, max(n // 10 + 1, n - L - n // 10)))
+        s = int(rng.integers(n // 2, max(n // 2 + 1, n - L - n // 10)))
         vt[s:s + L] = 0.0
         vr[s:s + L] = 0.0
     return vt, vr

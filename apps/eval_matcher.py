@@ -1,0 +1,181 @@
+"""Model-card measurement: pose AUC@5/10/20 of a DeepMatcher checkpoint next to SIFT, ORB and XFeat+LighterGlue.
+
+All matchers run through the same protocol (``dm_vo.eval.pairs.evaluate_pairs``: 640×480 grayscale,
+``cv2.findEssentialMat`` RANSAC at 0.5 px / mean focal, confidence 0.99999, ``recoverPose``,
+error = max(R angle, t-direction angle)) in the same run, on
+
+- the 15 real ScanNet pairs in ``../shared/data/scannet_pairs/`` and
+- held-out synthetic RGB-D pairs (ScanNet layout, covisibility 0.4–0.8), when ``--synth`` is given.
+
+Usage::
+
+    python -m apps.eval_matcher --checkpoint runs/cpu/best.pt [--size 640x480] [--synth work_data/synth/val]
+        [--out runs/cpu/eval.json] [--no-baselines] [--no-xfeat]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT_PAIRS = REPO.parent / "shared" / "data" / "scannet_pairs"
+
+
+class DeepMatcherEval:
+    """A ``dm_vo`` Matcher around a DeepMatcher module: resize to the network size, match, map back."""
+
+    name = "deepmatcher"
+
+    def __init__(self, model, size: tuple[int, int] | None, device: str = "cpu", threshold: float | None = None) -> None:
+        import torch
+
+        self.torch = torch
+        self.model = model.eval().to(device)
+        self.size = size  # (W, H) network input, None = the image as given (cropped to a multiple of 8)
+        self.device = device
+        self.threshold = threshold
+
+    def extract(self, image: np.ndarray):
+        import cv2
+
+        g = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        h, w = g.shape
+        if self.size is not None:
+            W, H = self.size
+        else:
+            W, H = w // 8 * 8, h // 8 * 8
+        r = cv2.resize(g, (W, H), interpolation=cv2.INTER_AREA) if (W, H) != (w, h) else g
+        t = self.torch.from_numpy(r).float().div(255.0)[None, None].to(self.device)
+        return t, (w / W, h / H)
+
+    def match_features(self, f0, f1):
+        from dm_vo.matchers.base import Matches
+
+        (t0, s0), (t1, s1) = f0, f1
+        with self.torch.no_grad():
+            out = self.model(t0, t1)
+        k0 = out["kpts0"].float().cpu().numpy()
+        k1 = out["kpts1"].float().cpu().numpy()
+        sc = out["score"].float().cpu().numpy()
+        k0 = (k0 + 0.5) * np.array(s0) - 0.5
+        k1 = (k1 + 0.5) * np.array(s1) - 0.5
+        return Matches(k0.astype(np.float32), k1.astype(np.float32), np.clip(sc, 1e-6, 1).astype(np.float32))
+
+    def match(self, image0, image1):
+        return self.match_features(self.extract(image0), self.extract(image1))
+
+
+def synth_pairs_file(root: Path, max_pairs: int, tmpdir: Path) -> tuple[Path, Path]:
+    """Write a SuperGlue-style pairs file for held-out synthetic scenes (names relative to ``root``)."""
+    from matcher.train.rgbd_data import RGBDConfig, scan_scenes
+
+    recs = scan_scenes([root], RGBDConfig())
+    rng = np.random.default_rng(0)
+    idx = rng.permutation(len(recs))[:max_pairs]
+    lines = []
+    for k in sorted(idx):
+        r = recs[k]
+        vals = [0, 0, *r.K0.ravel(), *r.K1.ravel(), *r.T_0to1.ravel()]
+        lines.append(f"{r.color0.relative_to(root)} {r.color1.relative_to(root)} " + " ".join(f"{v:.9g}" for v in vals))
+    p = tmpdir / "synth_pairs.txt"
+    p.write_text("\n".join(lines) + "\n")
+    return p, root
+
+
+def run_set(name: str, matchers: dict, pairs: Path, images: Path, resize) -> dict:
+    from dm_vo.eval.pairs import evaluate_pairs
+
+    out = {}
+    for mname, m in matchers.items():
+        t = time.time()
+        res = evaluate_pairs(m, pairs, images, resize=resize, progress=sys.stderr.isatty())
+        s = res["summary"]
+        s["wall_s"] = time.time() - t
+        out[mname] = s
+        a = s["auc"]
+        print(f"[{name}] {mname:12s} AUC@5/10/20 {a['@5']:6.2f} {a['@10']:6.2f} {a['@20']:6.2f}  "
+              f"precision {s['precision']:5.1f}%  matches {s['mean_matches']:6.0f}  ({s['wall_s']:.0f} s)", flush=True)
+    return out
+
+
+def table(results: dict) -> str:
+    lines = ["| set | matcher | AUC@5 | AUC@10 | AUC@20 | epipolar precision % | matches/pair |", "|---|---|---|---|---|---|---|"]
+    for set_name, per in results.items():
+        for m, s in per.items():
+            a = s["auc"]
+            lines.append(f"| {set_name} | {m} | {a['@5']:.1f} | {a['@10']:.1f} | {a['@20']:.1f} | "
+                         f"{s['precision']:.1f} | {s['mean_matches']:.0f} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--checkpoint", default=None, help="DeepMatcher checkpoint (training run .pt or shipped weights)")
+    ap.add_argument("--size", default="640x480", help="DeepMatcher input WxH (default 640x480)")
+    ap.add_argument("--pairs-dir", default=str(DEFAULT_PAIRS), help="ScanNet pairs directory (images/ + pairs file)")
+    ap.add_argument("--synth", default=None, help="held-out synthetic scenes (ScanNet layout) for a second table")
+    ap.add_argument("--synth-pairs", type=int, default=30, help="number of synthetic pairs (default 30)")
+    ap.add_argument("--no-baselines", action="store_true", help="DeepMatcher only")
+    ap.add_argument("--no-xfeat", action="store_true", help="skip XFeat+LighterGlue")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--out", default=None, help="write the results as JSON (and a .md table beside it)")
+    args = ap.parse_args(argv)
+
+    import torch
+
+    from dm_vo.errors import DmVoError
+    from matcher.errors import MatcherError
+
+    torch.set_num_threads(args.threads)
+    try:
+        matchers: dict = {}
+        if args.checkpoint:
+            from matcher.train.export import load_any
+
+            model = load_any(args.checkpoint)
+            W, H = (int(v) for v in args.size.lower().split("x"))
+            matchers["deepmatcher"] = DeepMatcherEval(model, (W, H))
+        if not args.no_baselines:
+            from dm_vo.matchers import create_matcher
+
+            matchers["sift"] = create_matcher("sift", n_features=4000, ratio=0.8)
+            matchers["orb"] = create_matcher("orb", n_features=4000)
+            if not args.no_xfeat:
+                try:
+                    matchers["xfeat+lighterglue"] = create_matcher("xfeat")
+                except DmVoError as e:
+                    print(f"xfeat skipped: {e}", file=sys.stderr)
+        if not matchers:
+            raise DmVoError("nothing to evaluate; pass --checkpoint or drop --no-baselines")
+        results: dict = {}
+        pdir = Path(args.pairs_dir)
+        results["scannet15"] = run_set("scannet15", matchers, pdir / "scannet_sample_pairs_with_gt.txt", pdir / "images", (640, 480))
+        if args.synth:
+            with tempfile.TemporaryDirectory() as td:
+                pf, root = synth_pairs_file(Path(args.synth), args.synth_pairs, Path(td))
+                if "deepmatcher" in matchers:
+                    matchers["deepmatcher"].size = None  # synthetic frames at their native size
+                results["synth_val"] = run_set("synth_val", matchers, pf, root, None)
+    except (DmVoError, MatcherError) as e:
+        print(f"eval_matcher: error: {e}", file=sys.stderr)
+        return 1
+    md = table(results)
+    print(md)
+    if args.out:
+        from dm_vo.atomic import write_text_atomic
+
+        meta = {"checkpoint": args.checkpoint, "size": args.size, "results": results}
+        write_text_atomic(args.out, json.dumps(meta, indent=2, default=float))
+        write_text_atomic(Path(args.out).with_suffix(".md"), md + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,321 @@
+"""``run_sequence``: frame source -> frontend -> pose graph -> outputs, written atomically into one directory.
+
+Outputs (``dm-vo run``): ``trajectory.tum`` (every tracked frame, camera-to-world), ``keyframes.tum``,
+``map.db`` (keyframes with optimised poses, images, depth or triangulated points, global descriptors),
+``recording.rrd`` (rerun) and ``summary.json`` (counts, fps, time breakdown, ATE when ground truth is known:
+SE(3)-aligned for metric depth runs, Sim(3) for monocular ones). A failure leaves no directory behind.
+
+Configuration: ``VOConfig`` holds the defaults; ``load_vo_config`` merges a YAML file (``configs/vo.yaml``
+documents every key) over them and rejects unknown keys.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+import yaml
+
+from dm_vo.atomic import atomic_dir
+from dm_vo.errors import DmVoError
+from dm_vo.frontend import Frontend, FrontendConfig, FrameResult, VOTrajectory
+from dm_vo.geometry.pnp import PnPConfig
+from dm_vo.geometry.two_view import TwoViewConfig
+from dm_vo.graph import GraphConfig
+from dm_vo.mapdb import MapWriter
+from dm_vo.matchers import Matcher, create_matcher
+from dm_vo.trajectory_io import Trajectory, write_tum
+from dm_vo.transforms import invert_pose
+from dm_vo.types import Frame
+from dm_vo.viz.rerun_log import RerunConfig, RerunLogger
+
+REPO_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "vo.yaml"
+
+
+@dataclass
+class MapConfig:
+    descriptors: bool = True  # global descriptor per keyframe (retrieval for relocalization)
+    jpeg_quality: int = 90
+
+
+@dataclass
+class LoopClosureConfig:
+    enabled: bool = False  # keeps every keyframe's features in memory; off by default
+    options: dict = field(default_factory=dict)  # dm_vo.reloc.loop_closure.LoopConfig fields
+
+
+@dataclass
+class VOConfig:
+    matcher: str = "sift"  # becomes "deepmatcher" once trained weights ship
+    matcher_options: dict = field(default_factory=dict)
+    frontend: FrontendConfig = field(default_factory=FrontendConfig)
+    two_view: TwoViewConfig = field(default_factory=TwoViewConfig)
+    pnp: PnPConfig = field(default_factory=PnPConfig)
+    graph: GraphConfig = field(default_factory=GraphConfig)
+    rerun: RerunConfig = field(default_factory=RerunConfig)
+    map: MapConfig = field(default_factory=MapConfig)
+    loop_closure: LoopClosureConfig = field(default_factory=LoopClosureConfig)
+    max_frames: int = 0  # 0 = all
+
+
+def _merge(obj: Any, values: dict, where: str) -> Any:
+    """Dataclass ``obj`` updated from a (nested) mapping; unknown keys raise a one-line DmVoError."""
+    if not isinstance(values, dict):
+        raise DmVoError(f"{where}: expected a mapping, got {type(values).__name__}; fix the config file")
+    fields = {f.name: f for f in dataclasses.fields(obj)}
+    unknown = sorted(set(values) - set(fields))
+    if unknown:
+        raise DmVoError(f"{where}: unknown key(s) {', '.join(unknown)}; valid: {', '.join(sorted(fields))}")
+    updates = {}
+    for k, v in values.items():
+        cur = getattr(obj, k)
+        if dataclasses.is_dataclass(cur):
+            updates[k] = _merge(cur, v or {}, f"{where}.{k}")
+        elif isinstance(cur, dict):
+            if not isinstance(v, dict):
+                raise DmVoError(f"{where}.{k}: expected a mapping; fix the config file")
+            updates[k] = dict(v)
+        else:
+            if isinstance(cur, bool) and not isinstance(v, bool):
+                raise DmVoError(f"{where}.{k}: expected true/false, got {v!r}; fix the config file")
+            if isinstance(cur, (int, float)) and not isinstance(cur, bool) and not isinstance(v, (int, float)):
+                raise DmVoError(f"{where}.{k}: expected a number, got {v!r}; fix the config file")
+            updates[k] = float(v) if isinstance(cur, float) else v
+    return dataclasses.replace(obj, **updates)
+
+
+def load_vo_config(path: str | os.PathLike | None = None, overrides: dict | None = None) -> VOConfig:
+    """Defaults, then the YAML file ``path`` (if given), then ``overrides`` (a nested mapping)."""
+    cfg = VOConfig()
+    if path is not None:
+        p = Path(path)
+        if not p.is_file():
+            raise DmVoError(f"{p}: no such config file; see configs/vo.yaml for the format")
+        try:
+            data = yaml.safe_load(p.read_text()) or {}
+        except yaml.YAMLError as e:
+            line = getattr(getattr(e, "problem_mark", None), "line", None)
+            raise DmVoError(f"{p}: invalid YAML{'' if line is None else f' near line {line + 1}'}; fix the syntax") from None
+        cfg = _merge(cfg, data, str(p))
+    if overrides:
+        cfg = _merge(cfg, overrides, "overrides")
+    return cfg
+
+
+def config_to_dict(cfg: VOConfig) -> dict:
+    return dataclasses.asdict(cfg)
+
+
+def _ate(traj: VOTrajectory, mono: bool) -> dict | None:
+    """ATE of the tracked frames that have ground truth (Sim(3) monocular, SE(3) metric)."""
+    have = [i for i, g in enumerate(traj.gt_poses) if g is not None]
+    if len(have) < 3:
+        return None
+    from dm_vo.eval.trajectory_metrics import evaluate_ape
+
+    ref = Trajectory(traj.timestamps[have], np.stack([traj.gt_poses[i] for i in have]))
+    est = Trajectory(traj.timestamps[have], traj.poses[have])
+    mode = "sim3" if mono else "se3"
+    res = evaluate_ape(ref, est, align_mode=mode, sync=False)
+    path_len = float(np.sum(np.linalg.norm(np.diff(ref.positions, axis=0), axis=1)))
+    out = {"alignment": mode, "pairs": len(have), "path_length_m": path_len, "scale": float(res.scale),
+           **{k: res.stats[k] for k in ("rmse", "mean", "median", "max")}}
+    out["rmse_percent_of_path"] = 100.0 * out["rmse"] / path_len if path_len > 0 else None
+    out["_alignment_matrix"] = res.alignment
+    return out
+
+
+def _check_frame(frame: Frame, prev: Frame | None, where: str) -> None:
+    """Defensive checks on frames from any iterable (sources check more, with file names)."""
+    name = frame.name or f"frame {frame.index}"
+    img = frame.image
+    if not isinstance(img, np.ndarray) or img.dtype != np.uint8 or img.ndim not in (2, 3) or img.size == 0:
+        raise DmVoError(f"{where}: {name}: image is not a uint8 [H,W] or [H,W,3] array; check the source")
+    h, w = img.shape[:2]
+    intr = frame.intrinsics
+    if (intr.width, intr.height) != (w, h):
+        raise DmVoError(
+            f"{where}: {name}: image is {w}x{h} but its intrinsics are for {intr.width}x{intr.height}; "
+            "images of one sequence must share a size and calibration"
+        )
+    if prev is not None and not frame.timestamp > prev.timestamp:
+        raise DmVoError(
+            f"{where}: {name}: timestamp {frame.timestamp:.6f} is not after the previous frame's "
+            f"{prev.timestamp:.6f}; fix the timestamps or the frame order"
+        )
+
+
+def _progress(total: int | None, enabled: bool):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="frame", desc="dm-vo run", dynamic_ncols=True, leave=True)
+
+
+def run_sequence(
+    source: Iterable[Frame],
+    out_dir: str | os.PathLike,
+    matcher: Matcher | str | None = None,
+    config: VOConfig | dict | str | os.PathLike | None = None,
+    rerun: str | bool | None = None,
+    progress: bool = True,
+    loop_detector: Any = None,
+) -> dict:
+    """Run VO over ``source`` (a FrameSource or any iterable of Frames) and write the outputs into ``out_dir``.
+
+    ``rerun``: also stream the recording to a viewer (True: the default local viewer, a URL, or "spawn").
+    Returns the summary (also written as summary.json).
+    """
+    if isinstance(config, VOConfig):
+        cfg = config
+    elif isinstance(config, dict):
+        cfg = load_vo_config(None, config)
+    else:
+        cfg = load_vo_config(config)
+    if matcher is None or isinstance(matcher, str):
+        matcher = create_matcher(matcher or cfg.matcher, **cfg.matcher_options)
+    where = str(getattr(source, "path", "") or "frames")
+    if loop_detector is None and cfg.loop_closure.enabled:
+        from dm_vo.reloc.loop_closure import LoopConfig, LoopDetector
+
+        loop_detector = LoopDetector(matcher, LoopConfig.from_mapping(cfg.loop_closure.options, "loop_closure.options"))
+    total = None
+    if hasattr(source, "length_hint"):
+        total = source.length_hint()
+    elif hasattr(source, "__len__"):
+        total = len(source)
+    if cfg.max_frames and total:
+        total = min(total, cfg.max_frames)
+
+    descriptor_fn = None
+    meta = {"pose_source": "vo", "matcher": getattr(matcher, "name", type(matcher).__name__), "source": where}
+    if cfg.map.descriptors:
+        try:
+            from dm_vo.reloc.descriptor import DESCRIPTOR_KIND, global_descriptor
+
+            descriptor_fn = global_descriptor
+            meta["descriptor_kind"] = DESCRIPTOR_KIND
+        except ImportError:  # relocalization package absent: NULL descriptors
+            descriptor_fn = None
+
+    frontend = Frontend(matcher, cfg.frontend, cfg.two_view, cfg.pnp, cfg.graph, loop_detector)
+    t_decode = 0.0
+    t_start = time.perf_counter()
+    with atomic_dir(out_dir) as tmp:
+        rec = RerunLogger(tmp / "recording.rrd", rerun, cfg.rerun) if cfg.rerun.enabled else None
+        bar = _progress(total, progress)
+        try:
+            with MapWriter(tmp / "map.db", meta=meta, jpeg_quality=cfg.map.jpeg_quality) as mapw:
+                it = iter(source)
+                prev: Frame | None = None
+                gt0_inv: np.ndarray | None = None
+                n = 0
+                while True:
+                    if cfg.max_frames and n >= cfg.max_frames:
+                        break
+                    t = time.perf_counter()
+                    try:
+                        frame = next(it)
+                    except StopIteration:
+                        break
+                    t_decode += time.perf_counter() - t
+                    _check_frame(frame, prev, where)
+                    prev = frame
+                    n += 1
+                    res = frontend.process(frame)
+                    for ev in res.keyframes:
+                        desc = descriptor_fn(ev.frame.image) if descriptor_fn is not None else None
+                        mapw.add_keyframe(ev.kf_id, ev.frame.timestamp, ev.pose, ev.frame.intrinsics, ev.frame.image,
+                                          ev.frame.depth if not frontend.mono else None, desc, ev.frame.name)
+                        if ev.points_uv is not None and len(ev.points_uv):
+                            mapw.add_points(ev.kf_id, ev.points_uv, ev.points_depth)
+                            if loop_detector is not None and hasattr(loop_detector, "add_points"):
+                                try:
+                                    loop_detector.add_points(ev.kf_id, ev.points_uv, ev.points_depth)
+                                except KeyError:
+                                    pass
+                        if rec is not None:
+                            rec.log_keyframe(ev.kf_id, ev.pose)
+                    if rec is not None:
+                        gt = None
+                        if frame.gt_pose is not None:
+                            gt0_inv = invert_pose(frame.gt_pose) if gt0_inv is None else gt0_inv
+                            gt = gt0_inv @ frame.gt_pose
+                        kp = res.matches.kpts1[res.inliers] if res.matches is not None and res.inliers is not None else None
+                        rec.log_frame(frame.index, frame.timestamp, frame.image, frame.intrinsics, res.pose, res.status,
+                                      kp, res.reason, gt)
+                    if bar is not None:
+                        bar.update(1)
+                        el = time.perf_counter() - t_start
+                        bar.set_postfix(fps=f"{n / max(el, 1e-9):.1f}", kf=frontend.graph.keys.__len__(),
+                                        lost=frontend.stats["lost_frames"], refresh=False)
+                if n == 0:
+                    raise DmVoError(f"{where}: the source yielded no frames; check the path and topic")
+                traj = frontend.finish()
+                if len(traj.poses) == 0:
+                    s = frontend.stats
+                    raise DmVoError(
+                        f"{where}: no frame could be tracked ({s['skipped']} blank/blurred, {s['lost_frames']} lost of "
+                        f"{n}); check the images, the intrinsics and that the camera moves"
+                    )
+                for kid, pose in zip(traj.kf_ids, traj.kf_poses):
+                    mapw.update_pose(kid, pose)
+                mapw.set_meta("keyframes", len(traj.kf_ids))
+                mapw.set_meta("monocular", int(bool(frontend.mono)))
+            elapsed = time.perf_counter() - t_start
+            write_tum(tmp / "trajectory.tum", Trajectory(traj.timestamps, traj.poses))
+            write_tum(tmp / "keyframes.tum", Trajectory(traj.kf_timestamps, traj.kf_poses))
+            ate = _ate(traj, bool(frontend.mono))
+            if rec is not None:
+                gt_vo = None
+                if ate is not None:
+                    A = ate["_alignment_matrix"]
+                    gts = np.stack([g[:3, 3] for g in traj.gt_poses if g is not None])
+                    sR = A[:3, :3]
+                    gt_vo = (gts - A[:3, 3]) @ np.linalg.inv(sR).T  # ground truth mapped into the VO frame
+                rec.log_final(traj.poses[:, :3, 3], traj.kf_poses[:, :3, 3], gt_vo)
+            if ate is not None:
+                ate.pop("_alignment_matrix")
+            summary = _summary(frontend, traj, n, elapsed, t_decode, matcher, where, ate, cfg)
+            (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        finally:
+            if bar is not None:
+                bar.close()
+            if rec is not None:
+                rec.close()
+    return summary
+
+
+def _summary(frontend: Frontend, traj: VOTrajectory, n: int, elapsed: float, t_decode: float, matcher, where: str,
+             ate: dict | None, cfg: VOConfig) -> dict:
+    s = frontend.stats
+    tm = dict(frontend.timings)
+    tm["decode"] = t_decode
+    tm["total"] = elapsed
+    tm["other"] = max(elapsed - sum(tm[k] for k in ("decode", "matcher", "geometry", "graph")), 0.0)
+    return {
+        "source": where,
+        "matcher": getattr(matcher, "name", type(matcher).__name__),
+        "mode": "monocular" if frontend.mono else "rgbd",
+        "frames": n,
+        "tracked_frames": len(traj.poses),
+        "keyframes": len(traj.kf_ids),
+        "skipped_frames": s["skipped"],
+        "lost_frames": s["lost_frames"],
+        "tracking_losses": s["tracking_losses"],
+        "segments": s["segments"],
+        "reconnections": s["reconnections"],
+        "loop_closures": s["loop_closures"],
+        "rotation_only_frames": s["rotation_only"],
+        "fps": n / elapsed if elapsed > 0 else None,
+        "seconds": {k: round(v, 4) for k, v in tm.items()},
+        "ate": ate,
+        "graph": {"nodes": len(traj.kf_ids), "robust": cfg.graph.robust, "loop_kernel": cfg.graph.loop_robust},
+    }

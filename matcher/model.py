@@ -1,0 +1,143 @@
+"""DeepMatcher network (Xie et al.): CNN+FPN -> FTM -> L interleaved SlimFormer units -> CMM -> FMM.
+
+Images are float [B,1,H,W] in [0,1] with H, W multiples of 8; A and B may differ in size. See docs/matcher.md.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from matcher.backbone import ResNetFPN
+from matcher.coarse import dual_softmax, mutual_nearest
+from matcher.config import MatcherConfig
+from matcher.errors import MatcherError
+from matcher.fine import FineHead, crop_windows
+from matcher.ftm import FeatureTransition
+from matcher.geometry import token_centers, token_grid, window_offsets
+from matcher.rope import RoPE2D
+from matcher.slimformer import SlimFormerStack
+
+
+class DeepMatcher(nn.Module):
+    def __init__(self, config: MatcherConfig) -> None:
+        super().__init__()
+        self.config = c = config
+        self.backbone = ResNetFPN(c.stem_dim, c.backbone_widths, c.coarse_dim, c.fine_dim)
+        self.ftm = FeatureTransition(c.coarse_dim, c.ftm_kernels)
+        self.coarse_rope = RoPE2D(c.coarse_dim, c.rope_base)
+        self.coarse_stack = SlimFormerStack(
+            c.coarse_dim, c.num_units, c.ffn_ratio, c.xi_init(2 * c.num_units), c.v_source
+        )
+        self.fine_rope = RoPE2D(c.fine_dim, c.rope_base)
+        self.fine_stack = SlimFormerStack(c.fine_dim, c.fine_units, c.ffn_ratio, c.xi_init(2 * c.fine_units), c.v_source)
+        self.fine_head = FineHead(2 * c.fine_dim, c.fine_head_dim)
+
+    # ---- stage 1: per-image features (cacheable) ----------------------------------------------------------------
+    def encode(self, image: torch.Tensor) -> dict:
+        """Backbone + FTM: {'feat_c': [B,N,C] tokens before the SlimFormer, 'feat_f': [B,Cf,H/2,W/2], hw_c, hw_i}."""
+        if image.dim() != 4 or image.shape[1] != 1 or image.shape[2] % 8 or image.shape[3] % 8:
+            raise MatcherError(f"DeepMatcher: expected images [B,1,H,W] with H, W multiples of 8; got {list(image.shape)}")
+        coarse, fine = self.backbone(image)
+        coarse = self.ftm(coarse)
+        hc, wc = coarse.shape[2:]
+        return {
+            "feat_c": coarse.flatten(2).transpose(1, 2),
+            "feat_f": fine,
+            "hw_c": (int(hc), int(wc)),
+            "hw_i": (int(image.shape[2]), int(image.shape[3])),
+        }
+
+    def _encode_pair(self, image0: torch.Tensor, image1: torch.Tensor) -> tuple[dict, dict]:
+        if image0.shape == image1.shape:
+            e = self.encode(torch.cat([image0, image1], 0))
+            b = image0.shape[0]
+            e0 = {"feat_c": e["feat_c"][:b], "feat_f": e["feat_f"][:b], "hw_c": e["hw_c"], "hw_i": e["hw_i"]}
+            e1 = {"feat_c": e["feat_c"][b:], "feat_f": e["feat_f"][b:], "hw_c": e["hw_c"], "hw_i": e["hw_i"]}
+            return e0, e1
+        return self.encode(image0), self.encode(image1)
+
+    # ---- stage 2: coarse interaction and assignment ---------------------------------------------------------------
+    def coarse_from_encoded(
+        self, enc0: dict, enc1: dict, mask0: torch.Tensor | None = None, mask1: torch.Tensor | None = None
+    ) -> dict:
+        """SlimFormer stack + dual softmax on two ``encode`` outputs. Masks [B,N] (True = valid token) are optional."""
+        dev = enc0["feat_c"].device
+        rope0 = self.coarse_rope.tables(token_grid(enc0["hw_c"], device=dev))
+        rope1 = rope0 if enc1["hw_c"] == enc0["hw_c"] else self.coarse_rope.tables(token_grid(enc1["hw_c"], device=dev))
+        feat_c0, feat_c1 = self.coarse_stack(enc0["feat_c"], enc1["feat_c"], rope0, rope1, mask0, mask1)
+        conf = dual_softmax(feat_c0, feat_c1, self.config.temperature, mask0, mask1)
+        return {
+            "feat_c0": feat_c0,
+            "feat_c1": feat_c1,
+            "feat_f0": enc0["feat_f"],
+            "feat_f1": enc1["feat_f"],
+            "conf_matrix": conf,
+            "hw0_c": enc0["hw_c"],
+            "hw1_c": enc1["hw_c"],
+            "hw0_i": enc0["hw_i"],
+            "hw1_i": enc1["hw_i"],
+        }
+
+    def forward_coarse(
+        self,
+        image0: torch.Tensor,
+        image1: torch.Tensor,
+        mask0: torch.Tensor | None = None,
+        mask1: torch.Tensor | None = None,
+    ) -> dict:
+        """Backbone, FTM, coarse SlimFormer stack and dual softmax (see the module contract in docs/matcher.md)."""
+        enc0, enc1 = self._encode_pair(image0, image1)
+        return self.coarse_from_encoded(enc0, enc1, mask0, mask1)
+
+    def select_matches(
+        self, conf_matrix: torch.Tensor, threshold: float | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Threshold (default lambda) + mutual nearest neighbour on G: (b_ids, i_ids, j_ids) LongTensors [K]."""
+        t = self.config.match_threshold if threshold is None else threshold
+        return mutual_nearest(conf_matrix, t)
+
+    # ---- stage 3: fine matches -------------------------------------------------------------------------------------
+    def forward_fine(self, coarse: dict, b_ids: torch.Tensor, i_ids: torch.Tensor, j_ids: torch.Tensor) -> dict:
+        """5x5 windows around the matches, fine SlimFormer units and the FMM head; works with K = 0.
+
+        Returns confidence_logits [K], confidence [K] (sigmoid) and offset [K,2] (normalised delta, (x, y);
+        the pixel offset is offset_scale * delta in network-input pixels).
+        """
+        w0 = crop_windows(coarse["feat_f0"], b_ids, i_ids, coarse["hw0_c"][1])
+        w1 = crop_windows(coarse["feat_f1"], b_ids, j_ids, coarse["hw1_c"][1])
+        rope = self.fine_rope.tables(window_offsets(device=w0.device))
+        w0, w1 = self.fine_stack(w0, w1, rope, rope)
+        logits, offset = self.fine_head(torch.cat([w0, w1], dim=-1))
+        logits, offset = logits.float(), offset.float()
+        return {"confidence_logits": logits, "confidence": torch.sigmoid(logits), "offset": offset}
+
+    def forward(self, image0: torch.Tensor, image1: torch.Tensor) -> dict:
+        """Inference: coarse -> select -> fine; keypoints in network-input pixels, matches with c < tau_c dropped."""
+        return self.match_coarse(self.forward_coarse(image0, image1))
+
+    def match_coarse(self, coarse: dict) -> dict:
+        """Selection, fine refinement and the final outputs from a ``forward_coarse``/``coarse_from_encoded`` dict."""
+        c = self.config
+        b_ids, i_ids, j_ids = self.select_matches(coarse["conf_matrix"])
+        fine = self.forward_fine(coarse, b_ids, i_ids, j_ids)
+        dev = coarse["conf_matrix"].device
+        kpts0 = token_centers(coarse["hw0_c"], device=dev)[i_ids]
+        kpts1 = token_centers(coarse["hw1_c"], device=dev)[j_ids] + c.offset_scale * fine["offset"]
+        mconf = coarse["conf_matrix"][b_ids, i_ids, j_ids]
+        keep = fine["confidence"] >= c.confidence_threshold
+        conf = fine["confidence"]
+        return {
+            "b_ids": b_ids[keep],
+            "i_ids": i_ids[keep],
+            "j_ids": j_ids[keep],
+            "kpts0": kpts0[keep],
+            "kpts1": kpts1[keep],
+            "mconf": mconf[keep],
+            "confidence": conf[keep],
+            "score": (mconf * conf)[keep],
+        }
+
+
+def count_parameters(module: nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())

@@ -1,0 +1,170 @@
+"""Trainer: one step lowers the loss, exact resume, DDP (gloo, 2 processes) = one process, CLI smoke test.
+
+A tiny DeepMatcher (narrow widths, one unit) on 64×48 homography pairs of generated textures keeps this fast.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+import yaml
+
+pytest.importorskip("matcher.model")
+
+from matcher.train.config import load_train_config  # noqa: E402
+from matcher.train.step import TrainStep, collate  # noqa: E402
+from matcher.train.trainer import Trainer, build_data, build_model  # noqa: E402
+
+TINY = {"stem_dim": 8, "backbone_widths": [8, 16, 32], "coarse_dim": 32, "fine_dim": 16, "num_units": 1,
+        "fine_units": 1, "fine_head_dim": 32}
+
+
+def _photos(d: Path, n: int = 6) -> Path:
+    rng = np.random.default_rng(0)
+    d.mkdir(parents=True, exist_ok=True)
+    for k in range(n):
+        img = rng.integers(0, 255, (96, 128)).astype(np.uint8)
+        img = cv2.GaussianBlur(img, (0, 0), 1.5)
+        cv2.rectangle(img, (10 + 5 * k, 20), (60, 70 - 3 * k), 255, -1)
+        cv2.imwrite(str(d / f"p{k}.png"), img)
+    return d
+
+
+def tiny_cfg(tmp_path: Path, **train):
+    d = {
+        "model": {"preset": "deepmatcher", "overrides": TINY},
+        "data": {"size": [64, 48], "batch_size": 2, "photos_root": str(_photos(tmp_path / "photos")),
+                 "val_fraction": 0.0, "mix": {"homography": 1.0}},
+        "optim": {"lr": 1e-3, "warmup_steps": 2, "total_steps": 50},
+        "train": {"device": "cpu", "amp": "none", "threads": 1, "val_every": 1000, "val_pairs": 2, "log_every": 1,
+                  "fine_pad_min": 8, "plot": False, **train},
+    }
+    p = tmp_path / "train.yaml"
+    p.write_text(yaml.safe_dump(d))
+    return p, load_train_config(p)
+
+
+def test_one_step_lowers_loss_on_fixed_batch(tmp_path):
+    _, cfg = tiny_cfg(tmp_path)
+    torch.manual_seed(0)
+    tr = Trainer(cfg, tmp_path / "run")
+    mix, _ = build_data(cfg, log=lambda s: None)
+    batch = mix.batch(0, 0, 1, 2)
+
+    def loss():
+        tr.model.train()
+        with torch.no_grad():
+            return float(tr.step_mod(batch, torch.Generator().manual_seed(1))["loss"])
+
+    tr.sched = torch.optim.lr_scheduler.LambdaLR(tr.opt, lambda s: 1.0)
+    before = loss()
+    for _ in range(3):
+        tr.step_mod.train()
+        tr.opt.zero_grad()
+        out = tr.step_mod(batch, torch.Generator().manual_seed(1))
+        out["loss"].backward()
+        tr.opt.step()
+    assert loss() < before
+
+
+def test_resume_reproduces_next_step_exactly(tmp_path):
+    _, cfg = tiny_cfg(tmp_path)
+    torch.manual_seed(0)
+    a = Trainer(cfg, tmp_path / "a")
+    a.fit(max_steps=3)
+    ck = torch.load(tmp_path / "a" / "last.pt", weights_only=True)
+    assert ck["step"] == 3
+    a.fit(max_steps=5)
+    pa = {k: v.clone() for k, v in a.model.state_dict().items()}
+    # a fresh process-equivalent: new trainer from the step-3 checkpoint
+    (tmp_path / "b").mkdir()
+    torch.save(ck, tmp_path / "b" / "last.pt")
+    torch.manual_seed(123)  # a different global RNG state must not matter
+    b = Trainer(cfg, tmp_path / "b", resume=True)
+    assert b.step == 3
+    b.fit(max_steps=5)
+    for k, v in b.model.state_dict().items():
+        assert torch.equal(v, pa[k]), k
+    lines = [json.loads(x) for x in (tmp_path / "a" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in lines if r["type"] == "train"] == [1, 2, 3, 4, 5]
+
+
+def _ddp_worker(rank: int, world: int, port: int, cfg_path: str, out: str) -> None:
+    import os
+
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), WORLD_SIZE=str(world))
+    torch.distributed.init_process_group("gloo", rank=rank, world_size=world)
+    torch.set_num_threads(1)
+    cfg = load_train_config(cfg_path)
+    torch.manual_seed(0)
+    model, _ = build_model(cfg)
+    step = torch.nn.parallel.DistributedDataParallel(TrainStep(model, fine_pad_min=8), find_unused_parameters=True)
+    mix, _ = build_data(cfg, log=lambda s: None)
+    batch = mix.batch(0, rank, world, 1)
+    out_ = step(batch, torch.Generator().manual_seed(rank))
+    out_["loss"].backward()
+    if rank == 0:
+        torch.save({n: p.grad.clone() for n, p in model.named_parameters() if p.grad is not None}, out)
+    torch.distributed.destroy_process_group()
+
+
+def test_ddp_gloo_two_processes_equals_one_process(tmp_path):
+    import socket
+
+    import torch.multiprocessing as mp
+
+    cfg_path, cfg = tiny_cfg(tmp_path)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    out = tmp_path / "ddp_grads.pt"
+    mp.spawn(_ddp_worker, args=(2, port, str(cfg_path), str(out)), nprocs=2, join=True)
+    ddp_grads = torch.load(out, weights_only=True)
+    # one process: the same two shards (rank r = global slot r of step 0), gradients averaged
+    torch.manual_seed(0)
+    model, _ = build_model(cfg)
+    mix, _ = build_data(cfg, log=lambda s: None)
+    step = TrainStep(model, fine_pad_min=8)
+    acc = {n: torch.zeros_like(p) for n, p in model.named_parameters()}
+    for r in range(2):
+        model.zero_grad()
+        step(mix.batch(0, r, 2, 1), torch.Generator().manual_seed(r))["loss"].backward()
+        for n, p in model.named_parameters():
+            if p.grad is not None:
+                acc[n] += p.grad / 2
+    assert set(ddp_grads) <= set(acc)
+    for n, g in ddp_grads.items():
+        assert torch.allclose(g, acc[n], atol=1e-6, rtol=1e-4), n
+
+
+def test_data_order_is_deterministic_and_rank_disjoint(tmp_path):
+    _, cfg = tiny_cfg(tmp_path)
+    mix, _ = build_data(cfg, log=lambda s: None)
+    a = mix.batch(7, 0, 2, 2)
+    b = mix.batch(7, 0, 2, 2)
+    c = mix.batch(7, 1, 2, 2)
+    assert torch.equal(a["image0"], b["image0"])
+    assert not torch.equal(a["image0"], c["image0"])
+    assert collate([mix.slot(7, 2, 4), mix.slot(7, 3, 4)])["image0"].equal(c["image0"])
+
+
+def test_cli_train_smoke(tmp_path):
+    from apps.cli import main
+
+    cfg_path, _ = tiny_cfg(tmp_path, val_every=2)
+    cfgd = yaml.safe_load(cfg_path.read_text())
+    cfgd["data"]["val_fraction"] = 0.5
+    cfg_path.write_text(yaml.safe_dump(cfgd))
+    out = tmp_path / "run"
+    assert main(["train", "--config", str(cfg_path), "--out", str(out), "--max-steps", "2"]) == 0
+    assert (out / "last.pt").is_file() and (out / "best.pt").is_file()
+    recs = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+    assert any(r["type"] == "val" and "homography" in r for r in recs)
+    assert main(["train", "--config", str(cfg_path), "--out", str(out), "--max-steps", "3", "--resume"]) == 0
+    assert torch.load(out / "last.pt", weights_only=True)["step"] == 3
+    assert main(["train", "--config", str(tmp_path / "missing.yaml")]) != 0
