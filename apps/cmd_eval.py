@@ -68,7 +68,8 @@ def register(subparsers) -> None:
     s.add_argument("--step", type=int, default=1, help="use every N-th frame (frame subsampling)")
     s.add_argument("--max-frames", type=int, help="at most N frames per scene (after --step)")
     s.add_argument("--fps", type=float, default=30.0, help="frame rate used to stamp ScanNet frames (default 30)")
-    s.add_argument("--align", choices=("se3", "sim3", "scale", "none"), default="se3")
+    s.add_argument("--align", choices=("auto", "se3", "sim3", "scale", "none"), default="auto",
+                   help="ATE alignment (auto: sim3 for monocular runs, se3 with depth)")
     s.add_argument("--rpe-delta", type=float, default=1.0)
     s.add_argument("--rpe-unit", choices=("frames", "m", "deg", "rad"), default="frames")
     s.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 2) // 2),

@@ -52,6 +52,7 @@ class FrontendConfig:
     mono_init_max_frames: int = 60  # restart initialisation from the current frame after this many tries
     mono_init_baseline: float = 1.0  # map units of the first keyframe baseline
     mono_min_tri_angle_deg: float = 0.7
+    mono_ratio_parallax_deg: float = 180.0  # above: E direction + depth-ratio scale instead of PnP (180: PnP first)
     assoc_radius_px: float = 1.5  # sparse depth lookup radius (detector-free matchers move keypoints)
     min_structure_points: int = 20  # a monocular keyframe needs this many 3-D points
 
@@ -199,7 +200,7 @@ class Frontend:
         pose = self.graph.pose(kf.id) @ rel.T_kc
         self._last_pose = pose
         if kf.first_inliers == 0:
-            kf.first_inliers = rel.num_inliers
+            kf.first_inliers = max(rel.two_view.num_inliers, rel.num_inliers)
         if rel.method == "rotation":
             self.stats["rotation_only"] += 1
         if self._needs_keyframe(kf, rel, frame):
@@ -268,6 +269,10 @@ class Frontend:
             X, ok = triangulate(tv.R, tv.t, x0, normalize_points(k1, intr1), min_angle_deg=0.2)
             s, _, _ = scale_from_known_depth(z[ok & known], X[ok & known, 2], min_points=6)
             s = 0.0 if not np.isfinite(s) else s
+        if self.mono and s > 0 and tv.model != "rotation" and tv.parallax_deg >= self.cfg.mono_ratio_parallax_deg:
+            # Enough parallax: the essential matrix (all inliers) gives R and the direction, the keyframe's
+            # triangulated points give the scale (propagated from the previous keyframe pair).
+            return _Relative(invert_pose(make_pose(tv.R, tv.t * s)), tv.num_inliers, tv.rms_px, tv, m, tv.inliers, "ratio")
         if known.sum() >= self.pnp_cfg.min_inliers:
             X3 = backproject(x0[known], z[known])
             pnp = solve_pnp(X3, k1[known], intr1, self.pnp_cfg, tv.R, tv.t * s)
@@ -308,9 +313,12 @@ class Frontend:
             return True  # tracked only by an older keyframe: the current one has lost overlap
         rot = rotation_angle_deg(rel.T_kc[:3, :3])
         trans = float(np.linalg.norm(rel.T_kc[:3, 3]))
+        # Overlap is judged on the matches' geometric inliers (not only those with known 3-D), so a
+        # monocular keyframe with sparse structure does not trigger a cascade of keyframes.
+        overlap = max(rel.two_view.num_inliers, rel.num_inliers)
         return (
-            rel.num_inliers < c.kf_min_inliers
-            or rel.num_inliers < c.kf_inlier_ratio * max(kf.first_inliers, 1)
+            overlap < c.kf_min_inliers
+            or overlap < c.kf_inlier_ratio * max(kf.first_inliers, 1)
             or rel.two_view.parallax_deg > c.kf_parallax_deg
             or rot > c.kf_rotation_deg
             or trans > c.kf_translation_ratio * kf.median_depth
@@ -441,6 +449,7 @@ class Frontend:
         self.timings["graph"] += time.perf_counter() - t
         self.stats["segments"] += 1
         self._cache(kf)
+        self._loops(kf)
 
     def _lose(self, frame: Frame, feats: Any, reason: str) -> FrameResult:
         self._lost += 1

@@ -202,15 +202,15 @@ class MapReader:
             raise DmVoError(f"{self.path}: map is corrupt (keyframes table unreadable); rebuild it") from None
 
     def __len__(self) -> int:
-        return int(self._db.execute("SELECT COUNT(*) FROM keyframes").fetchone()[0])
+        return int(self._query("SELECT COUNT(*) FROM keyframes")[0][0])
 
     def keyframe_ids(self) -> list[int]:
-        return [r[0] for r in self._db.execute("SELECT id FROM keyframes ORDER BY id")]
+        return [r[0] for r in self._query("SELECT id FROM keyframes ORDER BY id")]
 
     def descriptors(self) -> tuple[list[int], np.ndarray | None]:
         """All keyframe ids with a global descriptor, and the descriptors stacked [M,D] (None if there are none)."""
         ids, descs = [], []
-        for kf_id, blob in self._db.execute("SELECT id, descriptor FROM keyframes WHERE descriptor IS NOT NULL ORDER BY id"):
+        for kf_id, blob in self._query("SELECT id, descriptor FROM keyframes WHERE descriptor IS NOT NULL ORDER BY id"):
             ids.append(kf_id)
             descs.append(np.frombuffer(blob, np.float32))
         return ids, (np.stack(descs) if descs else None)
@@ -218,15 +218,23 @@ class MapReader:
     def poses(self) -> dict[int, np.ndarray]:
         return {
             kf_id: np.frombuffer(blob, np.float64).reshape(4, 4).copy()
-            for kf_id, blob in self._db.execute("SELECT id, pose FROM keyframes")
+            for kf_id, blob in self._query("SELECT id, pose FROM keyframes")
         }
 
+    def _query(self, sql: str, params: tuple = ()) -> list[tuple]:
+        """Run a read query; a file damaged past its header is a clear error, not a raw sqlite exception."""
+        try:
+            return self._db.execute(sql, params).fetchall()
+        except sqlite3.DatabaseError as e:
+            raise DmVoError(f"{self.path}: map is corrupt ({e}); rebuild it with 'dm-vo map' or 'dm-vo run'") from None
+
     def keyframe(self, kf_id: int) -> Keyframe:
-        row = self._db.execute(
+        rows = self._query(
             "SELECT id, timestamp, pose, fx, fy, cx, cy, width, height, dist, image_jpeg, depth_png, descriptor, name "
             "FROM keyframes WHERE id=?",
             (int(kf_id),),
-        ).fetchone()
+        )
+        row = rows[0] if rows else None
         if row is None:
             raise DmVoError(f"{self.path}: no keyframe {kf_id} in the map")
         kid, ts, pose, fx, fy, cx, cy, w, h, dist, jpg, dpng, desc, name = row
@@ -250,7 +258,7 @@ class MapReader:
 
     def points(self, kf_id: int) -> tuple[np.ndarray, np.ndarray]:
         """Sparse (u, v) [P,2] and depth [P] stored for a keyframe (empty arrays if none)."""
-        rows = self._db.execute("SELECT u, v, depth FROM keyframe_points WHERE keyframe_id=?", (int(kf_id),)).fetchall()
+        rows = self._query("SELECT u, v, depth FROM keyframe_points WHERE keyframe_id=?", (int(kf_id),))
         if not rows:
             return np.zeros((0, 2)), np.zeros((0,))
         a = np.asarray(rows, dtype=np.float64)

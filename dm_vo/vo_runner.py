@@ -64,7 +64,7 @@ class VOConfig:
     max_frames: int = 0  # 0 = all
 
 
-def _merge(obj: Any, values: dict, where: str) -> Any:
+def merge_config(obj: Any, values: dict, where: str) -> Any:
     """Dataclass ``obj`` updated from a (nested) mapping; unknown keys raise a one-line DmVoError."""
     if not isinstance(values, dict):
         raise DmVoError(f"{where}: expected a mapping, got {type(values).__name__}; fix the config file")
@@ -76,7 +76,7 @@ def _merge(obj: Any, values: dict, where: str) -> Any:
     for k, v in values.items():
         cur = getattr(obj, k)
         if dataclasses.is_dataclass(cur):
-            updates[k] = _merge(cur, v or {}, f"{where}.{k}")
+            updates[k] = merge_config(cur, v or {}, f"{where}.{k}")
         elif isinstance(cur, dict):
             if not isinstance(v, dict):
                 raise DmVoError(f"{where}.{k}: expected a mapping; fix the config file")
@@ -102,9 +102,9 @@ def load_vo_config(path: str | os.PathLike | None = None, overrides: dict | None
         except yaml.YAMLError as e:
             line = getattr(getattr(e, "problem_mark", None), "line", None)
             raise DmVoError(f"{p}: invalid YAML{'' if line is None else f' near line {line + 1}'}; fix the syntax") from None
-        cfg = _merge(cfg, data, str(p))
+        cfg = merge_config(cfg, data, str(p))
     if overrides:
-        cfg = _merge(cfg, overrides, "overrides")
+        cfg = merge_config(cfg, overrides, "overrides")
     return cfg
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+
 import torch
 
 _NEG = -1e9
@@ -19,7 +21,12 @@ def dual_softmax(
     Entries involving a masked-out (padded) token are exactly 0.
     """
     dev_type = feat0.device.type
-    with torch.autocast(device_type=dev_type, enabled=False):
+    no_autocast = (
+        torch.autocast(device_type=dev_type, enabled=False)
+        if torch.amp.is_autocast_available(dev_type)
+        else contextlib.nullcontext()  # e.g. the meta device used for MAC counting
+    )
+    with no_autocast:
         f0, f1 = feat0.float(), feat1.float()
         sim = torch.einsum("bnc,bmc->bnm", f0, f1) / (f0.shape[-1] * temperature)
         valid = None

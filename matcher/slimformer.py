@@ -23,8 +23,9 @@ Tables = tuple[torch.Tensor, torch.Tensor]
 
 
 def _masked_softmax(logits: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
-    """Softmax over tokens (dim 1) of logits [B,N,1] in fp32; masked (False) tokens get weight 0."""
-    logits = logits.float()
+    """Softmax over tokens (dim 1) of logits [B,N,1] in >= fp32; masked (False) tokens get weight 0."""
+    if logits.dtype in (torch.float16, torch.bfloat16):
+        logits = logits.float()
     if mask is not None:
         logits = logits.masked_fill(~mask.unsqueeze(-1), float("-inf"))
     return torch.softmax(logits, dim=1)

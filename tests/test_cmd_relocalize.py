@@ -95,7 +95,7 @@ def test_bad_intrinsics(setup, capsys):
     q = str(setup / "queries" / "000001.png")
     for arg, words in [("1,2,3", "expected 4 values"), ("a,b,c,d", "expected numbers"),
                        ("-288,288,160,120", "positive"), ("288,288,900,120", "outside"), ("3,3,160,120", "field of view")]:
-        assert main(["relocalize", "--map", str(setup / "map.db"), q, "--intrinsics", arg]) == 1
+        assert main(["relocalize", "--map", str(setup / "map.db"), q, f"--intrinsics={arg}"]) == 1
         err = capsys.readouterr().err
         assert words in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
     f = _frames()[1]

@@ -19,6 +19,7 @@ from dm_vo.eval.scannet_e2e import (
     read_scannet_gt,
     run_command,
     run_scenes,
+    subsampled_view,
     write_reports,
 )
 from dm_vo.trajectory_io import Trajectory, write_tum
@@ -71,7 +72,20 @@ def test_run_command_shape():
     job = SceneJob("s", "/data/s", "/out/s/run", matcher="sift", step=2, max_frames=50, extra_args=["--quiet"])
     cmd = run_command(job)
     assert cmd[:8] == [sys.executable, "-m", "apps.cli", "run", "/data/s", "--out", "/out/s/run", "--matcher"]
-    assert cmd[8:] == ["sift", "--step", "2", "--max-frames", "50", "--quiet"]
+    assert cmd[8:] == ["sift", "--no-progress", "--max-frames", "50", "--quiet"]
+    assert run_command(job, "/tmp/view")[4] == "/tmp/view"
+
+
+def test_subsampled_view_keeps_frame_numbers(tmp_path):
+    d = _write_scene(tmp_path, "scene0000_00", n=10, invalid=())
+    (d / "intrinsic").mkdir()
+    view = subsampled_view(d, tmp_path / "view", 3)
+    assert sorted(int(p.stem) for p in (view / "color").iterdir()) == [0, 3, 6, 9]
+    assert sorted(int(p.stem) for p in (view / "pose").iterdir()) == [0, 3, 6, 9]
+    assert (view / "intrinsic").is_dir()
+    gt_view, _ = read_scannet_gt(view)
+    gt_sel, _ = read_scannet_gt(d, step=3)
+    np.testing.assert_allclose(gt_view.timestamps, gt_sel.timestamps)
 
 
 def test_scene_scoring_with_fake_runner(tmp_path):

@@ -47,7 +47,7 @@ class SceneJob:
     fps: float = 30.0
     extra_args: list[str] = field(default_factory=list)
     timeout_s: float | None = None
-    align: str = "se3"
+    align: str = "auto"  # auto: sim3 when the run's summary says monocular, else se3
     rpe_delta: float = 1.0
     rpe_unit: str = "frames"
     max_diff: float = 0.01
@@ -64,14 +64,39 @@ class RunOutcome:
 Runner = Callable[[SceneJob], RunOutcome]
 
 
-def run_command(job: SceneJob) -> list[str]:
-    """The ``dm-vo run`` command line for a job."""
-    cmd = [sys.executable, "-m", "apps.cli", "run", job.scene_dir, "--out", job.out_dir, "--matcher", job.matcher]
-    if job.step != 1:
-        cmd += ["--step", str(job.step)]
+def run_command(job: SceneJob, scene_dir: str | None = None) -> list[str]:
+    """The ``dm-vo run`` command line for a job (``scene_dir``: the subsampled view when step > 1)."""
+    cmd = [sys.executable, "-m", "apps.cli", "run", scene_dir or job.scene_dir, "--out", job.out_dir,
+           "--matcher", job.matcher, "--no-progress"]
     if job.max_frames is not None:
         cmd += ["--max-frames", str(job.max_frames)]
     return cmd + list(job.extra_args)
+
+
+def subsampled_view(scene_dir: str | os.PathLike, view_dir: str | os.PathLike, step: int) -> Path:
+    """A ScanNet-layout directory of symlinks to every ``step``-th frame (frame numbers, hence timestamps, kept).
+
+    ``dm-vo run`` has no frame-step option, so frame subsampling is done on the input side.
+    """
+    src, view = Path(scene_dir).resolve(), Path(view_dir)
+    frames = sorted((int(p.stem), p) for p in (src / "color").iterdir() if p.stem.isdigit())
+    if not frames:
+        raise DmVoError(f"{src}: no colour frames color/<i>.jpg to subsample; is this a ScanNet export?")
+    keep = {i for i, _ in frames[::step]}
+    if view.exists():
+        import shutil
+
+        shutil.rmtree(view)
+    for sub in ("color", "depth", "pose"):
+        if not (src / sub).is_dir():
+            continue
+        (view / sub).mkdir(parents=True, exist_ok=True)
+        for p in (src / sub).iterdir():
+            if p.stem.isdigit() and int(p.stem) in keep:
+                (view / sub / p.name).symlink_to(p)
+    if (src / "intrinsic").exists():
+        (view / "intrinsic").symlink_to(src / "intrinsic")
+    return view
 
 
 def subprocess_runner(job: SceneJob) -> RunOutcome:
@@ -80,10 +105,13 @@ def subprocess_runner(job: SceneJob) -> RunOutcome:
     log_path.parent.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ)
     env["PYTHONPATH"] = str(REPO_ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    scene_dir = None
+    if job.step > 1:
+        scene_dir = str(subsampled_view(job.scene_dir, Path(job.out_dir).with_name("input_view"), job.step))
     t0 = time.perf_counter()
     with open(log_path, "w") as log:
         try:
-            proc = subprocess.run(run_command(job), cwd=str(REPO_ROOT), stdout=log, stderr=subprocess.STDOUT,
+            proc = subprocess.run(run_command(job, scene_dir), cwd=str(REPO_ROOT), stdout=log, stderr=subprocess.STDOUT,
                                   env=env, timeout=job.timeout_s)
             rc = proc.returncode
         except subprocess.TimeoutExpired:
@@ -164,12 +192,17 @@ def score_scene(job: SceneJob, outcome: RunOutcome) -> dict:
     res["poses_estimated"] = len(est)
     res["poses_with_gt"] = len(est_matched)
     rate = summary.get("tracking_rate")
+    if rate is None and summary.get("tracked_frames") is not None and summary.get("frames"):
+        rate = summary["tracked_frames"] / summary["frames"]
     res["tracking_rate"] = float(rate) if rate is not None else min(1.0, len(est) / max(n_frames, 1))
     fps = summary.get("fps")
     res["fps"] = float(fps) if fps is not None else (n_frames / outcome.wall_s if outcome.wall_s > 0 else None)
-    ape = evaluate_ape(gt, est, job.align, max_diff=job.max_diff)
+    align_mode = job.align
+    if align_mode == "auto":  # monocular runs have no metric scale
+        align_mode = "sim3" if summary.get("mode") == "monocular" else "se3"
+    ape = evaluate_ape(gt, est, align_mode, max_diff=job.max_diff)
     res["ate"] = ape.stats
-    res["align"] = job.align
+    res["align"] = align_mode
     res["scale"] = ape.scale
     try:
         rpe_t = evaluate_rpe(gt, est, job.rpe_delta, job.rpe_unit, "none", "trans", max_diff=job.max_diff)
@@ -187,7 +220,7 @@ def score_scene(job: SceneJob, outcome: RunOutcome) -> dict:
         p1 = plot_trajectories(sdir / "trajectory_plot.png", full_gt.positions, ape.est.positions,
                                title=f"{job.scene} [{job.matcher}] ATE rmse {ape.stats['rmse']:.3f} m")
         p2 = plot_error_over_time(sdir / "ate_over_time.png", ape.timestamps, ape.errors, ape.stats,
-                                  "APE [m]", f"{job.scene} APE ({job.align})")
+                                  "APE [m]", f"{job.scene} APE ({align_mode})")
         res["plots"] = [str(p1), str(p2)]
     write_text_atomic(sdir / "metrics.json", json.dumps(_nan_to_none(res), indent=2))
     return res
@@ -357,4 +390,4 @@ def make_jobs(scans_dir: str | os.PathLike, scenes: list[str], out_dir: str | os
 
 
 __all__ = ["SceneJob", "RunOutcome", "subprocess_runner", "run_command", "read_scannet_gt", "score_scene",
-           "evaluate_scene", "run_scenes", "write_reports", "parse_scene_list", "make_jobs", "aggregate", "asdict"]
+           "evaluate_scene", "run_scenes", "subsampled_view", "write_reports", "parse_scene_list", "make_jobs", "aggregate", "asdict"]

@@ -36,7 +36,7 @@ class TwoViewConfig:
     refine: bool = True  # confidence-weighted robust refinement of (R, t)
     refine_iters: int = 8
     huber_px: float = 1.0
-    rotation_parallax_deg: float = 0.3  # median compensated parallax below this: treat as pure rotation
+    rotation_parallax_deg: float = 0.1  # median compensated parallax below this: treat as pure rotation
     gric_sigma_px: float = 0.7  # noise level assumed by GRIC model selection
     min_spread_px: float = 8.0  # matches spread less than this across their minor axis are degenerate
 

@@ -4,6 +4,8 @@
 - ``retrieval``: rank keyframes by descriptor similarity
 - ``localizer``: verify retrieved keyframes by matching + PnP RANSAC, ``Localizer.localize(image, K)``
 - ``loop_closure``: ``LoopDetector.propose(...)`` for the VO frontend
+- ``mapping``: ``build_map`` (map.db from a posed sequence, triangulating monocular keyframes)
+- ``sevenscenes``: reader for the 7-Scenes layout (depth registered to colour)
 
 Only the descriptor is imported eagerly (it is cheap and used by the VO loop for every keyframe).
 """

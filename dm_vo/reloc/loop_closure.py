@@ -89,10 +89,12 @@ class LoopDetector:
         g.point_depth = depth[keep] if g.point_depth is None else np.concatenate([g.point_depth, depth[keep]])
         g._tree = None
 
-    def propose(self, kf_id: int, frame: Frame, feats: Any = None) -> list[LoopConstraint]:
+    def propose(self, kf_id: int, frame: Frame, feats: Any = None,
+                points: tuple[np.ndarray, np.ndarray] | None = None) -> list[LoopConstraint]:
         """Loop constraints between old keyframes and the new keyframe ``kf_id`` (best first), then remember it.
 
         ``feats``: the matcher's features of ``frame.image`` if the caller has them (else they are extracted).
+        ``points``: sparse depth ``(uv [P,2], depth [P])`` of a monocular keyframe (same as ``add_points``).
         Each constraint has ``kf_i`` = the old keyframe, ``kf_j`` = ``kf_id`` and ``pose_j = pose_i @ T_ij``.
         """
         cfg = self.cfg
@@ -100,6 +102,10 @@ class LoopDetector:
             feats = self.matcher.extract(frame.image)
         desc = global_descriptor(frame.image)
         entry = _Entry(feats, KeyframeGeometry(int(kf_id), np.eye(4), frame.intrinsics, self._small_depth(frame.depth)))
+        if points is not None:
+            uv, z = np.asarray(points[0], np.float64).reshape(-1, 2), np.asarray(points[1], np.float64).reshape(-1)
+            keep = np.isfinite(z) & (z > 0)
+            entry.geo.point_uv, entry.geo.point_depth = uv[keep], z[keep]
         out: list[LoopConstraint] = []
         if len(self._order) > cfg.skip_recent and not is_blank(frame.image, cfg.min_texture_std):
             self.stats["queries"] += 1

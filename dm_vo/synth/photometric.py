@@ -5,6 +5,7 @@ Each effect is a pure function of its inputs and an explicit ``rng`` so sequence
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import cv2
@@ -18,7 +19,7 @@ class PhotometricConfig:
     noise_sigma: float = 2.0  # Gaussian read noise, grey levels
     shot_noise: float = 0.02  # signal-dependent noise: sigma = shot_noise * sqrt(255 * value)
     motion_blur: float = 0.5  # shutter time as a fraction of the frame interval (0 = no blur)
-    blur_samples: int = 7
+    blur_samples: int = 5
     vignetting: float = 0.15  # brightness fall-off at the image corners
     jpeg_quality: int | None = None  # recompress the image (None = leave it; writers compress on their own)
 
@@ -51,13 +52,20 @@ def motion_blur(image: np.ndarray, flow: np.ndarray, samples: int = 7) -> np.nda
     if samples <= 1 or peak < 0.25:
         return image
     samples = int(min(samples, max(2, np.ceil(peak) + 1)))  # about one sample per pixel of motion
-    H, W = image.shape[:2]
-    u, v = np.meshgrid(np.arange(W, dtype=np.float32), np.arange(H, dtype=np.float32))
-    acc = np.zeros(image.shape, dtype=np.float32)
+    u, v = _grid(image.shape[0], image.shape[1])
+    acc = np.zeros(image.shape, dtype=np.uint16)
     for a in np.linspace(-0.5, 0.5, samples, dtype=np.float32):
-        acc += cv2.remap(image, u + a * flow[..., 0], v + a * flow[..., 1], cv2.INTER_LINEAR,
-                         borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
-    return np.clip(acc / samples + 0.5, 0, 255).astype(np.uint8)
+        cv2.add(acc, cv2.remap(image, u + a * flow[..., 0], v + a * flow[..., 1], cv2.INTER_LINEAR,
+                               borderMode=cv2.BORDER_REPLICATE), dst=acc, dtype=cv2.CV_16U)
+    return ((acc.astype(np.float32) + samples / 2) / samples).astype(np.uint8)
+
+
+@functools.lru_cache(maxsize=4)
+def _grid(H: int, W: int) -> tuple[np.ndarray, np.ndarray]:
+    u, v = np.meshgrid(np.arange(W, dtype=np.float32), np.arange(H, dtype=np.float32))
+    u.flags.writeable = False
+    v.flags.writeable = False
+    return u, v
 
 
 def vignette(shape: tuple[int, int], strength: float) -> np.ndarray:

@@ -39,6 +39,8 @@ class Renderer:
         self.y32 = self.dirs[..., 1].astype(np.float32)
         self.xf = self.dirs[..., 0].ravel()
         self.yf = self.dirs[..., 1].ravel()
+        self.xf32 = self.x32.ravel()
+        self.yf32 = self.y32.ravel()
         self.shading = shading
         self.focal = float(np.sqrt(intrinsics.fx * intrinsics.fy))
 
@@ -127,76 +129,68 @@ class Renderer:
         ends = np.append(starts[1:], flat.size)
         return {int(i): order[a:b] for i, a, b in zip(ids, starts, ends) if i >= 0}
 
-    def surface_coords(self, pose: np.ndarray, sid: np.ndarray):
-        """Exact depth [H,W] (float64), surface coordinates st [H,W,2] (metres), per-pixel texel footprint at
-        level 0, shading factor, and the pixel groups per surface."""
+    def shade_surfaces(self, pose: np.ndarray, sid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Exact depth [H,W] (float64), surface coordinates st [H,W,2] (float64 metres) and the shaded colour
+        image for the surface ids from ``cast``, one pass per visible surface."""
         R_wc, c = pose[:3, :3], pose[:3, 3]
         H, W = sid.shape
         depth = np.zeros(H * W)
         st = np.zeros((H * W, 2))
-        footprint = np.ones(H * W, dtype=np.float32)
-        shade = np.ones(H * W, dtype=np.float32)
-        groups = self._groups(sid)
-        l_w = self.scene.light
-        for s, idx in groups.items():
+        out = np.zeros((H * W, 3), dtype=np.float32)
+        f32 = np.float32
+        for s, idx in self._groups(sid).items():
             b, face = divmod(s, 6)
             box = self.scene.boxes[b]
+            tex = self.scene.textures[box.textures[face]]
             M = box.R.T @ R_wc
             o = box.R.T @ (c - box.center)
             a, side = divmod(face, 2)
             u_ax, v_ax = [k for k in range(3) if k != a]
             x, y = self.xf[idx], self.yf[idx]
-            d_a = M[a, 0] * x + M[a, 1] * y + M[a, 2]
-            d_u = M[u_ax, 0] * x + M[u_ax, 1] * y + M[u_ax, 2]
-            d_v = M[v_ax, 0] * x + M[v_ax, 1] * y + M[v_ax, 2]
             plane = box.half[a] if side else -box.half[a]
+            d_a = M[a, 0] * x + M[a, 1] * y + M[a, 2]
             t = (plane - o[a]) / d_a  # exact depth of the hit on this face's plane
+            su = o[u_ax] + t * (M[u_ax, 0] * x + M[u_ax, 1] * y + M[u_ax, 2])
+            sv = o[v_ax] + t * (M[v_ax, 0] * x + M[v_ax, 1] * y + M[v_ax, 2])
             depth[idx] = t
-            su = o[u_ax] + t * d_u
-            sv = o[v_ax] + t * d_v
             st[idx, 0] = su + box.half[u_ax]
             st[idx, 1] = sv + box.half[v_ax]
-            dn = np.sqrt(x * x + y * y + 1.0)  # |d| is rotation invariant
-            cos = np.abs(d_a) / dn
+            # colour in float32: texel coordinates, mip level from the pixel footprint, bilinear lookup, shading
+            t32, su32, sv32 = t.astype(f32), su.astype(f32), sv.astype(f32)
+            x32, y32 = self.xf32[idx], self.yf32[idx]
+            dn = np.sqrt(x32 * x32 + y32 * y32 + f32(1.0))  # |d| is rotation invariant
+            cos = np.abs(d_a.astype(f32)) / dn
             # texels spanned by one pixel: metres per pixel (depth * |d| / f, stretched by 1/cos) * texels/metre
-            footprint[idx] = t * dn * (box.texels_per_metre / self.focal) / np.sqrt(np.maximum(cos, 1e-3))
+            fp = t32 * dn * f32(box.texels_per_metre / self.focal) / np.sqrt(np.maximum(cos, f32(1e-3)))
+            lev = np.clip(np.rint(np.log2(np.maximum(fp, f32(1e-6)))), 0, len(tex.levels) - 1).astype(np.int32)
+            tpm = f32(box.texels_per_metre)
+            u = _mirror((su32 + f32(box.half[u_ax])) * tpm + f32(box.tex_offset[0]), tex.width)
+            v = _mirror((sv32 + f32(box.half[v_ax])) * tpm + f32(box.tex_offset[1]), tex.height)
+            col = np.empty((idx.size, 3), np.float32)
+            counts = np.bincount(lev, minlength=len(tex.levels))
+            for L in np.flatnonzero(counts):
+                m = lev == L if counts[L] < idx.size else slice(None)
+                img = tex.levels[int(L)]
+                sx = f32(img.shape[1] / tex.width)
+                sy = f32(img.shape[0] / tex.height)
+                col[m] = _sample(img, (u[m] + f32(0.5)) * sx - f32(0.5), (v[m] + f32(0.5)) * sy - f32(0.5))
             if self.shading:
                 sign = (1.0 if side else -1.0) * (-1.0 if box.inside else 1.0)  # outward normal along axis a
-                l_box = box.R.T @ (l_w - box.center)
-                la, lu, lv = l_box[a] - plane, l_box[u_ax] - su, l_box[v_ax] - sv
+                l_box = (box.R.T @ (self.scene.light - box.center)).astype(np.float64)
+                la = f32(l_box[a] - plane)
+                lu, lv = f32(l_box[u_ax]) - su32, f32(l_box[v_ax]) - sv32
                 dist = np.sqrt(la * la + lu * lu + lv * lv)
-                lam = np.clip(sign * la / dist, 0, 1)
-                amb = self.scene.ambient
-                shade[idx] = amb + (1 - amb) * lam * np.minimum(1.0, 2.5 / np.maximum(dist, 1e-3))
-        return depth.reshape(H, W), st.reshape(H, W, 2), footprint, shade, groups
-
-    # ------------------------------------------------------------------ colour
-    def shade_textures(self, st: np.ndarray, footprint: np.ndarray, shade: np.ndarray, groups: dict) -> np.ndarray:
-        H, W = st.shape[:2]
-        out = np.zeros((H * W, 3), dtype=np.float32)
-        flat_st = st.reshape(-1, 2)
-        for s, idx in groups.items():
-            box = self.scene.boxes[s // 6]
-            tex = self.scene.textures[box.textures[s % 6]]
-            u = flat_st[idx, 0] * box.texels_per_metre + box.tex_offset[0]
-            v = flat_st[idx, 1] * box.texels_per_metre + box.tex_offset[1]
-            u = _mirror(u, tex.width)
-            v = _mirror(v, tex.height)
-            lev = np.clip(np.rint(np.log2(np.maximum(footprint[idx], 1e-6))), 0, len(tex.levels) - 1).astype(np.int32)
-            for L in np.unique(lev):
-                m = lev == L
-                img = tex.levels[int(L)]
-                sx = img.shape[1] / tex.width
-                sy = img.shape[0] / tex.height
-                out[idx[m]] = _sample(img, (u[m] + 0.5) * sx - 0.5, (v[m] + 0.5) * sy - 0.5)
-        out *= shade[:, None]
-        return np.clip(out + 0.5, 0, 255).astype(np.uint8).reshape(H, W, 3)
+                lam = np.clip(f32(sign) * la / dist, 0, 1)
+                amb = f32(self.scene.ambient)
+                col *= (amb + (1 - amb) * lam * np.minimum(f32(1.0), f32(2.5) / np.maximum(dist, f32(1e-3))))[:, None]
+            out[idx] = col
+        image = np.clip(out + 0.5, 0, 255).astype(np.uint8).reshape(H, W, 3)
+        return depth.reshape(H, W), st.reshape(H, W, 2), image
 
     def render(self, pose: np.ndarray) -> RenderOutput:
         """Render the scene seen from camera-to-world ``pose`` (OpenCV camera axes)."""
         _, sid = self.cast(pose)
-        depth, st, footprint, shade, groups = self.surface_coords(pose, sid)
-        image = self.shade_textures(st, footprint, shade, groups)
+        depth, st, image = self.shade_surfaces(pose, sid)
         return RenderOutput(image, depth.astype(np.float32), sid, st)
 
 
@@ -214,6 +208,6 @@ def _sample(img: np.ndarray, x: np.ndarray, y: np.ndarray, cols: int = 1024) -> 
 
 def _mirror(x: np.ndarray, n: int) -> np.ndarray:
     """Mirrored repeat of texel coordinate ``x`` into [0, n-1] (seamless tiling)."""
-    p = 2.0 * (n - 1)
+    p = np.float32(2.0 * (n - 1))
     m = np.mod(x, p)
     return np.where(m > n - 1, p - m, m)

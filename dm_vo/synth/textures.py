@@ -151,7 +151,28 @@ def procedural_texture(rng: np.random.Generator, size: int = 512) -> Texture:
             c = tuple(int(v) for v in rng.integers(0, size, 2))
             axes = tuple(int(v) for v in rng.integers(5, size // 6, 2))
             cv2.ellipse(img, c, axes, float(rng.uniform(0, 180)), 0, 360, col, -1, lineType=cv2.LINE_AA)
+    _add_detail(rng, img)
     return Texture(f"procedural-{kind}", build_pyramid(img))
+
+
+def _add_detail(rng: np.random.Generator, img: np.ndarray) -> None:
+    """Small distinctive marks (dots, strokes, glyphs) and fine grain in place, so every patch is matchable."""
+    size = img.shape[0]
+    for _ in range(int(rng.integers(150, 300))):
+        col = tuple(int(c) for c in rng.integers(0, 256, 3))
+        x, y = (int(v) for v in rng.integers(0, size, 2))
+        k = rng.random()
+        if k < 0.4:
+            cv2.circle(img, (x, y), int(rng.integers(2, 9)), col, -1, lineType=cv2.LINE_AA)
+        elif k < 0.75:
+            dx, dy = (int(v) for v in rng.integers(-14, 15, 2))
+            cv2.line(img, (x, y), (x + dx, y + dy), col, int(rng.integers(1, 3)), lineType=cv2.LINE_AA)
+        else:
+            ch = chr(int(rng.integers(33, 127)))
+            cv2.putText(img, ch, (x, y), cv2.FONT_HERSHEY_SIMPLEX, float(rng.uniform(0.4, 1.0)), col,
+                        int(rng.integers(1, 3)), cv2.LINE_AA)
+    grain = (_noise(rng, size, size // 4) - 0.5) * 40
+    img[:] = np.clip(img.astype(np.float32) + grain[..., None], 0, 255).astype(np.uint8)
 
 
 def pick_textures(rng: np.random.Generator, count: int, source: str = "auto", photo_dir: str | os.PathLike | None = None,

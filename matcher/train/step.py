@@ -10,9 +10,11 @@ from matcher.train.supervision import coarse_gt, fine_gt, fine_samples
 
 
 def collate(samples: list[dict]) -> dict:
-    """Stack sample dicts (all pairs of a batch share image sizes)."""
+    """Stack sample dicts (all pairs of a batch share image sizes); keys not in every sample (e.g. K of RGB-D
+    pairs in a batch mixed with homography pairs) are dropped."""
     out: dict = {}
-    for k in samples[0]:
+    common = set(samples[0]).intersection(*samples[1:])
+    for k in [k for k in samples[0] if k in common]:
         v = [s[k] for s in samples]
         out[k] = torch.stack(v) if isinstance(v[0], torch.Tensor) else v
     return out

@@ -59,7 +59,20 @@ def write_sequence(frames: Iterable[Frame], out: str | os.PathLike, fmt: str, *,
                 raise DmVoError(f"{out}: no frames to write")
         finally:
             w.close()
+        _public_permissions(Path(tmp))
     return out
+
+
+def _public_permissions(path: Path) -> None:
+    """Temporary files and directories are private (0600 / 0700); give the result the usual umask permissions."""
+    umask = os.umask(0)
+    os.umask(umask)
+    if path.is_file():
+        path.chmod(0o666 & ~umask)
+        return
+    path.chmod(0o777 & ~umask)
+    for p in path.rglob("*"):
+        p.chmod((0o777 if p.is_dir() else 0o666) & ~umask)
 
 
 __all__ = ["FORMATS", "WRITERS", "SequenceWriter", "write_sequence"]

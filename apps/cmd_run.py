@@ -1,0 +1,58 @@
+"""``dm-vo run SOURCE [--out DIR] [--matcher NAME] [--config FILE] [--rerun [URL]]``: visual odometry on a log,
+an image folder, a ScanNet export or a TUM RGB-D sequence. Outputs go atomically into DIR (default runs/<stem>)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("run", help="visual odometry: trajectory, map.db and rerun recording from a sequence")
+    p.add_argument("source", help="MCAP / ROS 1 bag file, image folder, ScanNet export or TUM RGB-D directory")
+    p.add_argument("--out", help="output directory (default: runs/<source name>); replaced atomically")
+    p.add_argument("--matcher", help="matcher name (default from the config: sift until DeepMatcher weights ship)")
+    p.add_argument("--config", help="VO config YAML merged over the defaults (see configs/vo.yaml)")
+    p.add_argument("--topic", help="image topic of a log (default: auto-detected)")
+    p.add_argument("--depth-topic", help="depth topic of a log (default: auto-detected when present)")
+    p.add_argument("--intrinsics", help="'fx,fy,cx,cy[,k1,k2,p1,p2,k3]' or a calibration file (overrides the source)")
+    p.add_argument("--no-depth", action="store_true", help="ignore depth and run monocular")
+    p.add_argument("--max-frames", type=int, default=0, help="stop after N frames (0: all)")
+    p.add_argument("--rerun", nargs="?", const=True, default=None, metavar="URL",
+                   help="also stream to a running rerun viewer (optional gRPC URL, or 'spawn' to start one)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_run)
+
+
+def default_out_dir(source: str) -> Path:
+    src = Path(source)
+    stem = src.stem if src.is_file() else src.resolve().name
+    return Path("runs") / (stem or "run")
+
+
+def _run(args: argparse.Namespace) -> int:
+    from dm_vo.sources import open_source
+    from dm_vo.vo_runner import load_vo_config, run_sequence
+
+    cfg = load_vo_config(args.config)
+    overrides: dict = {}
+    if args.matcher:
+        overrides["matcher"] = args.matcher
+    if args.max_frames:
+        overrides["max_frames"] = args.max_frames
+    if args.no_depth:
+        overrides["frontend"] = {"use_depth": False}
+    if overrides:
+        from dm_vo.vo_runner import merge_config
+
+        cfg = merge_config(cfg, overrides, "command line")
+    source = open_source(args.source, topic=args.topic, depth_topic=args.depth_topic, intrinsics=args.intrinsics)
+    out = Path(args.out) if args.out else default_out_dir(args.source)
+    summary = run_sequence(source, out, config=cfg, rerun=args.rerun, progress=not args.no_progress)
+    line = {k: summary[k] for k in ("frames", "tracked_frames", "keyframes", "tracking_losses", "fps")}
+    if summary.get("ate"):
+        line["ate_rmse"] = summary["ate"]["rmse"]
+        line["ate_alignment"] = summary["ate"]["alignment"]
+    print(f"{out}: {json.dumps(line)}")
+    return 0

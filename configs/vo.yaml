@@ -1,0 +1,83 @@
+# dm-vo run: visual odometry configuration. Every key is optional; missing keys keep the defaults of
+# dm_vo.vo_runner.VOConfig (this file lists them all). Use with: dm-vo run SOURCE --config my_vo.yaml
+#
+# matcher: sift until trained DeepMatcher weights ship (then deepmatcher); matcher_options go to the matcher.
+# frontend: keyframe policy (kf_*), tracking loss (min_track_inliers, max_lost_frames, blank_std, blur_ratio),
+#   depth use, monocular initialisation and triangulation.
+# two_view: essential matrix (method prosac|magsac|ransac on confidence-sorted matches, threshold in pixels,
+#   confidence-weighted refinement, rotation/planar degeneracy thresholds).
+# pnp: PnP RANSAC + LM against the keyframe's depth or triangulated points.
+# graph: GTSAM pose graph (robust kernels huber|cauchy|none, iSAM2 extra updates, final batch, sigma floors).
+# rerun: recording.rrd content. map: map.db content. loop_closure: optional loop detector (dm_vo.reloc).
+matcher: sift
+matcher_options: {}
+frontend:
+  recent_keyframes: 2
+  kf_min_inliers: 100
+  kf_inlier_ratio: 0.5
+  kf_parallax_deg: 4.0
+  kf_rotation_deg: 12.0
+  kf_translation_ratio: 0.12
+  min_track_inliers: 20
+  max_lost_frames: 3
+  blank_std: 3.0
+  blur_ratio: 0.1
+  use_depth: true
+  depth_min: 0.05
+  depth_max: 50.0
+  mono_init_parallax_deg: 2.0
+  mono_init_max_frames: 60
+  mono_init_baseline: 1.0
+  mono_min_tri_angle_deg: 0.7
+  assoc_radius_px: 1.5
+  min_structure_points: 20
+two_view:
+  method: prosac
+  threshold_px: 1.0
+  confidence: 0.9999
+  max_iters: 5000
+  min_matches: 12
+  min_inliers: 12
+  refine: true
+  refine_iters: 8
+  huber_px: 1.0
+  rotation_parallax_deg: 0.3
+  gric_sigma_px: 0.7
+  min_spread_px: 8.0
+pnp:
+  reproj_px: 2.0
+  iterations: 300
+  confidence: 0.999
+  min_inliers: 12
+  refine: true
+graph:
+  robust: huber
+  robust_k: 1.345
+  loop_robust: cauchy
+  loop_robust_k: 1.0
+  isam_extra_updates: 2
+  relinearize_threshold: 0.01
+  relinearize_skip: 1
+  final_batch: true
+  batch_max_iters: 100
+  prior_sigma: 1.0e-06
+  min_sigma_rot: 0.0002
+  min_sigma_trans: 0.0002
+  max_sigma_rot: 0.2
+  max_sigma_trans: 1.0
+  weak_link_sigma_rot: 1.0
+  weak_link_sigma_trans: 10.0
+rerun:
+  enabled: true
+  image_every: 1
+  image_max_width: 640
+  jpeg_quality: 75
+  strip_every: 10
+  max_strip_points: 5000
+map:
+  descriptors: true
+  jpeg_quality: 90
+loop_closure:
+  enabled: false
+  options: {}
+max_frames: 0

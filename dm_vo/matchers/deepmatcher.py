@@ -1,0 +1,52 @@
+"""DeepMatcher behind the dm-vo ``Matcher`` interface (a thin adapter over ``matcher.load_model``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dm_vo.errors import DmVoError
+from dm_vo.matchers.base import Matcher, Matches
+
+
+class DeepMatcherMatcher(Matcher):
+    """Options: preset (name or YAML; None = best shipped), weights ("default", a checkpoint path, or None for
+    random), device ("cpu", "cuda"), precision ("auto", "fp32", "bf16", "fp16"), compile (torch.compile)."""
+
+    name = "deepmatcher"
+
+    def __init__(
+        self,
+        preset: str | None = None,
+        weights: str | Path | None = "default",
+        device: str = "cpu",
+        precision: str = "auto",
+        compile: bool = False,
+    ) -> None:
+        from matcher import MatcherError, load_model
+
+        if isinstance(weights, str) and weights.lower() == "none":
+            weights = None
+        try:
+            self.model = load_model(preset, weights=weights, device=device, precision=precision, compile=compile)
+        except MatcherError as e:
+            raise DmVoError(str(e)) from None
+        self.preset = self.model.preset
+        self.trained = self.model.trained
+
+    def extract(self, image: np.ndarray) -> Any:
+        from matcher import MatcherError
+
+        try:
+            return self.model.extract(image)
+        except MatcherError as e:
+            raise DmVoError(str(e)) from None
+
+    def match_features(self, feats0: Any, feats1: Any) -> Matches:
+        out = self.model.match_features(feats0, feats1)
+        return Matches(out["kpts0"], out["kpts1"], out["confidence"])
+
+    def __repr__(self) -> str:
+        return f"DeepMatcherMatcher({self.model!r})"

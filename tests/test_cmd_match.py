@@ -1,0 +1,59 @@
+"""``dm-vo match`` smoke test through the real entry point, and its one-line errors."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from apps.cli import main
+from matcher.checkpoint import save_checkpoint
+from matcher.config import load_preset
+from matcher.model import DeepMatcher
+
+
+@pytest.fixture
+def pair(tmp_path):
+    rng = np.random.default_rng(0)
+    img = cv2.GaussianBlur(rng.integers(0, 256, (120, 160, 3), dtype=np.uint8), (5, 5), 0)
+    p0, p1 = tmp_path / "a.png", tmp_path / "b.jpg"
+    cv2.imwrite(str(p0), img)
+    cv2.imwrite(str(p1), img[10:110, 20:150])
+    torch.manual_seed(0)
+    net = DeepMatcher(load_preset("deepmatcher-cpu", dict(
+        stem_dim=8, backbone_widths=[8, 16, 32], coarse_dim=32, fine_dim=16, num_units=1, fine_units=1,
+        fine_head_dim=32, resolution=[96, 64], match_threshold=0.0, confidence_threshold=0.0)))
+    ck = save_checkpoint(tmp_path / "tiny.pt", net)
+    return p0, p1, ck
+
+
+def test_match_draws_and_prints_summary(pair, tmp_path, capsys):
+    p0, p1, ck = pair
+    out = tmp_path / "out" / "m.png"
+    rc = main(["match", str(p0), str(p1), "--out", str(out), "--weights", str(ck), "--precision", "fp32"])
+    assert rc == 0
+    line = capsys.readouterr().out.strip()
+    assert len(line.splitlines()) == 1 and "matches" in line and "deepmatcher-cpu" in line
+    k = int(line.split()[0])
+    assert k > 0
+    drawn = cv2.imread(str(out))
+    assert drawn is not None and drawn.shape == (120, 160 + 130, 3)
+
+
+def test_bad_paths_are_one_line_errors(pair, tmp_path, capsys):
+    p0, _, ck = pair
+    rc = main(["match", str(p0), str(tmp_path / "nope.png"), "--weights", str(ck)])
+    err = capsys.readouterr().err.strip()
+    assert rc != 0 and len(err.splitlines()) == 1 and "nope.png" in err
+    junk = tmp_path / "junk.png"
+    junk.write_bytes(b"not an image")
+    rc = main(["match", str(p0), str(junk), "--weights", str(ck)])
+    err = capsys.readouterr().err.strip()
+    assert rc != 0 and len(err.splitlines()) == 1 and "not a readable image" in err
+    bad_ck = tmp_path / "bad.pt"
+    bad_ck.write_bytes(b"zzz")
+    rc = main(["match", str(p0), str(p0), "--weights", str(bad_ck), "--out", str(tmp_path / "x.png")])
+    err = capsys.readouterr().err.strip()
+    assert rc != 0 and len(err.splitlines()) == 1 and "checkpoint" in err
+    assert not (tmp_path / "x.png").exists()

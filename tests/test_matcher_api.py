@@ -1,0 +1,122 @@
+"""Inference API: match == extract + match_features, equals the network forward, resize geometry, inputs, warnings."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+from matcher import MatcherError, load_model
+from matcher.api import MatcherModel, to_gray, working_size
+from matcher.config import load_preset
+from matcher.geometry import rescale_points, token_centers
+from matcher.model import DeepMatcher
+
+TINY = dict(stem_dim=8, backbone_widths=[8, 16, 32], coarse_dim=32, fine_dim=16, num_units=1, fine_units=1,
+            fine_head_dim=32, match_threshold=0.0, confidence_threshold=0.0, resolution=[96, 64])
+
+
+def tiny_model(**kw) -> MatcherModel:
+    torch.manual_seed(0)
+    return MatcherModel(DeepMatcher(load_preset("deepmatcher-cpu", {**TINY, **kw})), precision="fp32")
+
+
+def images(seed=0):
+    rng = np.random.default_rng(seed)
+    a = rng.integers(0, 256, (120, 180, 3), dtype=np.uint8)
+    b = rng.integers(0, 256, (90, 150), dtype=np.uint8)
+    return a, b
+
+
+def test_match_equals_extract_plus_match_features():
+    m = tiny_model()
+    a, b = images()
+    out = m.match(a, b)
+    out2 = m.match_features(m.extract(a), m.extract(b))
+    assert len(out["kpts0"]) > 0
+    for k in out:
+        assert np.array_equal(out[k], out2[k]), k
+    assert out["kpts0"].dtype == np.float32 and out["confidence"].shape == (len(out["kpts0"]),)
+    assert np.all(out["confidence"] > 0) and np.all(out["confidence"] <= 1)
+
+
+def test_match_equals_network_forward_on_same_tensors():
+    m = tiny_model()
+    a, b = images(1)
+    t0, _, s0 = m.preprocess(a)
+    t1, _, s1 = m.preprocess(b)
+    with torch.inference_mode():
+        ref = m.net(t0, t1)
+    out = m.match(a, b)
+    assert np.allclose(out["kpts0"], rescale_points(ref["kpts0"].numpy(), s0), atol=1e-4)
+    assert np.allclose(out["kpts1"], rescale_points(ref["kpts1"].numpy(), s1), atol=1e-4)
+    assert np.allclose(out["confidence"], ref["score"].numpy(), atol=1e-6)
+
+
+def test_keypoints_are_in_original_pixels():
+    m = tiny_model()
+    a, b = images(2)  # 180x120 -> 96x64 (sx = 1.875, sy = 1.875); 150x90 -> 96x56
+    assert working_size(180, 120, (96, 64)) == (96, 64)
+    assert working_size(150, 90, (96, 64)) == (96, 56)
+    assert working_size(90, 150, (96, 64)) == (56, 96)  # portrait: the box turns to (64, 96), aspect kept
+    f0, f1 = m.extract(a), m.extract(b)
+    assert f0.hw_i == (64, 96) and f1.hw_i == (56, 96) and f0.image_size == (180, 120)
+    out = m.match_features(f0, f1)
+    lattice = rescale_points(token_centers(f0.hw_c).numpy(), f0.scale)
+    d = np.abs(out["kpts0"][:, None, :] - lattice[None]).sum(-1).min(1)
+    assert np.all(d < 1e-4)  # every kpt0 is a token centre mapped back with p_orig = (p + 0.5) s - 0.5
+    assert np.all(out["kpts0"] >= 0) and np.all(out["kpts0"][:, 0] < 180) and np.all(out["kpts0"][:, 1] < 120)
+
+
+def test_gray_bgr_equivalence_and_bad_inputs():
+    m = tiny_model()
+    a, _ = images(3)
+    gray = to_gray(a)
+    assert np.array_equal(m.match(a, a)["kpts1"], m.match(gray, gray)["kpts1"])
+    with pytest.raises(MatcherError):
+        m.extract(a.astype(np.float32))
+    with pytest.raises(MatcherError):
+        m.extract(np.zeros((4, 4), np.uint8))
+    with pytest.raises(MatcherError):
+        m.extract(np.zeros((10, 10, 2), np.uint8))
+
+
+def test_zero_matches_numpy_output():
+    m = tiny_model(match_threshold=1.0)
+    a, b = images(4)
+    out = m.match(a, b)
+    assert out["kpts0"].shape == (0, 2) and out["kpts1"].shape == (0, 2) and out["confidence"].shape == (0,)
+
+
+def test_bf16_autocast_runs_and_fp16_refused_on_cpu():
+    torch.manual_seed(0)
+    net = DeepMatcher(load_preset("deepmatcher-cpu", TINY))
+    m = MatcherModel(net, precision="bf16")
+    a, b = images(5)
+    out = m.match(a, b)
+    assert out["kpts0"].dtype == np.float32 and np.isfinite(out["kpts1"]).all()
+    with pytest.raises(MatcherError):
+        MatcherModel(net, precision="fp16")
+
+
+def test_load_model_default_warns_random(monkeypatch):
+    import matcher.api as api
+
+    monkeypatch.setattr(api, "shipped_weights", lambda preset: None)
+    with pytest.warns(UserWarning, match="RANDOM"):
+        m = load_model("deepmatcher-cpu", precision="fp32")
+    assert m.trained is False and m.preset == "deepmatcher-cpu"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert load_model("deepmatcher-cpu", weights=None, precision="fp32").trained is False
+
+
+def test_load_model_errors():
+    with pytest.raises(MatcherError, match="unknown matcher preset"):
+        load_model("nope", weights=None)
+    with pytest.raises(MatcherError, match="unknown key"):
+        load_model("deepmatcher-cpu", weights=None, overrides={"bogus": 1})
+    with pytest.raises(MatcherError, match="precision"):
+        load_model("deepmatcher-cpu", weights=None, precision="int8")
