@@ -326,8 +326,45 @@ def estimate_relative_pose(
             R = rotation_from_homography(H)
         return TwoViewResult(True, R, np.zeros(3), scatter(inl), "rotation", par, rms, gric_h, gric_e,
                              "parallax too small for translation")
-    model = "planar" if gric_h < gric_e else "essential"
+    model = "essential"
+    if gric_h < gric_e:
+        # Planar scene: the 5-point solution is ambiguous in noise; prefer a homography decomposition that
+        # keeps the points in front of the plane's visible side, when it explains the matches as well.
+        model = "planar"
+        cand = _planar_pose(H, x0[inl], x1[inl])
+        if cand is not None:
+            Rp, tp = cand
+            ep = np.abs(sampson_errors(essential_from_pose(Rp, tp), x0[inl], x1[inl]))
+            if np.sqrt(np.mean(ep**2)) * focal < 1.5 * max(rms, 0.3 * cfg.threshold_px):
+                R, t = Rp, tp
+                par = float(np.median(compensated_parallax_deg(R, x0[inl], x1[inl])))
     return TwoViewResult(True, R, t / np.linalg.norm(t), scatter(inl), model, par, rms, gric_h, gric_e)
+
+
+def _planar_pose(H: np.ndarray, x0: np.ndarray, x1: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """(R, unit t) from a homography decomposition with all points on the plane's visible side, else None."""
+    try:
+        n, Rs, ts, normals = cv2.decomposeHomographyMat(H, np.eye(3))
+        keep = cv2.filterHomographyDecompByVisibleRefpoints(
+            Rs, normals, x0.reshape(-1, 1, 2).astype(np.float32), x1.reshape(-1, 1, 2).astype(np.float32)
+        )
+    except cv2.error:
+        return None
+    if keep is None or len(keep) == 0:
+        return None
+    best, best_cost = None, np.inf
+    for i in np.ravel(keep):
+        t = np.asarray(ts[i], np.float64).reshape(3)
+        if np.linalg.norm(t) < 1e-9:
+            continue
+        t = t / np.linalg.norm(t)
+        R = np.asarray(Rs[i], np.float64)
+        if _cheirality(R, t, x0, x1).mean() < 0.9:
+            continue
+        cost = float(np.mean(sampson_errors(essential_from_pose(R, t), x0, x1) ** 2))
+        if cost < best_cost:
+            best, best_cost = (R, t), cost
+    return best
 
 
 def _minor_spread(x: np.ndarray) -> float:
