@@ -29,6 +29,7 @@ frontend:
   mono_init_max_frames: 60
   mono_init_baseline: 1.0
   mono_min_tri_angle_deg: 0.7
+  mono_ratio_parallax_deg: 180.0
   assoc_radius_px: 1.5
   min_structure_points: 20
 two_view:
@@ -39,9 +40,10 @@ two_view:
   min_matches: 12
   min_inliers: 12
   refine: true
-  refine_iters: 8
+  refine_iters: 6
+  refine_max_points: 400
   huber_px: 1.0
-  rotation_parallax_deg: 0.3
+  rotation_parallax_deg: 0.1
   gric_sigma_px: 0.7
   min_spread_px: 8.0
 pnp:

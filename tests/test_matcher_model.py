@@ -79,8 +79,7 @@ def test_bad_input_shape():
 
 
 def _breakdown(name: str) -> dict[str, int]:
-    with torch.device("meta"):
-        m = DeepMatcher(load_preset(name))
+    m = DeepMatcher(load_preset(name))
     return {
         "total": count_parameters(m),
         "backbone": count_parameters(m.backbone),
@@ -104,9 +103,8 @@ def test_paper_parameter_counts():
 
 
 def _coarse_macs(name: str, hw=(480, 640)) -> float:
-    with torch.device("meta"):
-        m = DeepMatcher(load_preset(name)).eval()
-        x = torch.empty(1, 1, *hw)
+    m = DeepMatcher(load_preset(name)).eval().to("meta")  # shapes only: MACs without the arithmetic
+    x = torch.empty(1, 1, *hw, device="meta")
     with FlopCounterMode(display=False) as fc:
         m.forward_coarse(x, x)
     return fc.get_total_flops() / 2
@@ -118,10 +116,9 @@ def test_paper_macs_at_k0():
 
 
 def test_fine_macs_per_match():
-    with torch.device("meta"):
-        m = DeepMatcher(load_preset("deepmatcher")).eval()
-        x = torch.empty(1, 1, 64, 64)
-        c = m.forward_coarse(x, x)
+    m = DeepMatcher(load_preset("deepmatcher")).eval().to("meta")
+    x = torch.empty(1, 1, 64, 64, device="meta")
+    c = m.forward_coarse(x, x)
     per = []
     for k in (10, 20):
         ids = torch.zeros(k, dtype=torch.long, device="meta")

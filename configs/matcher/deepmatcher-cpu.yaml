@@ -1,5 +1,5 @@
 # deepmatcher-cpu: a small DeepMatcher for training and running on a 2-core CPU (our design, not in the paper).
-# 3,358,839 parameters; 14.44 G MACs per pair at 320x240 for forward_coarse (K = 0), +2.2 M MACs per coarse match.
+# 3,358,839 parameters; 14.44 G MACs per pair at 320x240 for forward_coarse (K = 0), +7.43 M MACs per coarse match.
 # Narrow 1/2-resolution stages (32) keep the backbone cheap; the 1/8 level keeps C = 128 and L = 4 units.
 name: deepmatcher-cpu
 stem_dim: 32

@@ -34,7 +34,8 @@ class TwoViewConfig:
     min_matches: int = 12
     min_inliers: int = 12
     refine: bool = True  # confidence-weighted robust refinement of (R, t)
-    refine_iters: int = 8
+    refine_iters: int = 6
+    refine_max_points: int = 400
     huber_px: float = 1.0
     rotation_parallax_deg: float = 0.1  # median compensated parallax below this: treat as pure rotation
     gric_sigma_px: float = 0.7  # noise level assumed by GRIC model selection
@@ -159,22 +160,40 @@ def _find_essential(x0: np.ndarray, x1: np.ndarray, thr: float, cfg: TwoViewConf
 
 
 def _recover_pose(E: np.ndarray, x0: np.ndarray, x1: np.ndarray, mask: np.ndarray):
-    """cv2.recoverPose on normalised points; returns (R, t, cheirality-consistent inlier mask) or None."""
+    """Decompose E and keep the (R, t) that puts most inliers in front of both cameras (as cv2.recoverPose,
+    without its distance limit). Returns (R, unit t, cheirality-consistent inlier mask) or None."""
     try:
-        # A large distance threshold: with a small baseline, unit-baseline depths are legitimately far.
-        n, R, t, m, _ = cv2.recoverPose(E, x0, x1, np.eye(3), distanceThresh=1e7, mask=mask.astype(np.uint8).reshape(-1, 1).copy())
+        R1, R2, t = cv2.decomposeEssentialMat(E)
     except cv2.error:
         return None
-    if n <= 0:
+    t = t.reshape(3)
+    idx = np.flatnonzero(mask)
+    if len(idx) == 0:
         return None
-    return R, t.reshape(3), m.reshape(-1) > 0
+    best, best_n = None, 0
+    for R in (R1, R2):
+        for tt in (t, -t):
+            front = _cheirality(R, tt, x0[idx], x1[idx])
+            n = int(front.sum())
+            if n > best_n:
+                best, best_n = (R, tt, front), n
+    if best is None:
+        return None
+    R, tt, front = best
+    m = np.zeros(len(x0), bool)
+    m[idx[front]] = True
+    return R, tt / np.linalg.norm(tt), m
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 def _tangent_basis(t: np.ndarray) -> np.ndarray:
     a = np.array([1.0, 0.0, 0.0]) if abs(t[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    b1 = np.cross(t, a)
+    b1 = _cross(t, a)
     b1 /= np.linalg.norm(b1)
-    b2 = np.cross(t, b1)
+    b2 = _cross(t, b1)
     return np.column_stack((b1, b2))
 
 
@@ -309,6 +328,8 @@ def estimate_relative_pose(
     R, t, inl = rec
     if cfg.refine and inl.sum() >= 8:
         relaxed = np.abs(sampson_errors(essential_from_pose(R, t), x0, x1)) < 2 * thr
+        # Matches are sorted by confidence: the most confident ones carry the refinement (bounded cost).
+        relaxed[np.flatnonzero(relaxed)[cfg.refine_max_points:]] = False
         R, t = refine_pose_weighted(R, t, x0[relaxed], x1[relaxed], w[relaxed], focal, cfg.huber_px, cfg.refine_iters)
         inl = (np.abs(sampson_errors(essential_from_pose(R, t), x0, x1)) < thr) & _cheirality(R, t, x0, x1)
         if int(inl.sum()) < cfg.min_inliers:
@@ -324,6 +345,8 @@ def estimate_relative_pose(
     if par < cfg.rotation_parallax_deg:
         if H is not None and gric_h < gric_e:
             R = rotation_from_homography(H)
+        # Cheirality means nothing without translation: the inliers are the matches the rotation explains.
+        inl = compensated_parallax_deg(R, x0, x1) < np.degrees(2.0 * thr)
         return TwoViewResult(True, R, np.zeros(3), scatter(inl), "rotation", par, rms, gric_h, gric_e,
                              "parallax too small for translation")
     model = "essential"

@@ -40,6 +40,8 @@ def build_pyramid(img: np.ndarray, min_size: int = 8) -> tuple[np.ndarray, ...]:
     levels = [np.ascontiguousarray(img)]
     while min(levels[-1].shape[:2]) >= 2 * min_size:
         levels.append(cv2.pyrDown(levels[-1]))
+    for lv in levels:
+        lv.flags.writeable = False  # textures are cached and shared between scenes
     return tuple(levels)
 
 
@@ -108,6 +110,13 @@ def _noise(rng: np.random.Generator, size: int, cells: int) -> np.ndarray:
 
 def procedural_texture(rng: np.random.Generator, size: int = 512) -> Texture:
     """A richly structured random texture (multi-scale noise, shapes, stripes), deterministic for ``rng``."""
+    return _procedural_texture(int(rng.integers(2**62)), int(size))
+
+
+@functools.lru_cache(maxsize=64)
+def _procedural_texture(seed: int, size: int) -> Texture:
+    """Cached by seed: regenerating a scene (same seed) reuses its textures."""
+    rng = np.random.default_rng(seed)
     kind = int(rng.integers(4))
     base = rng.uniform(40, 215, size=3)
     tint = rng.uniform(-80, 80, size=3)

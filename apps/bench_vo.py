@@ -1,0 +1,153 @@
+"""VO loop benchmark: per-frame time breakdown (decode, matcher, geometry, graph, other) and peak RSS vs length.
+
+Runs the real ``run_sequence`` (map.db, recording, trajectory) on a cheap synthetic RGB-D source: a textured
+plane seen by a camera moving on a closed loop, rendered by one ``warpPerspective`` per frame, so decode
+cost is small and the sequence can be arbitrarily long. Peak RSS is sampled as frames are pulled; a flat
+profile means memory does not grow with sequence length.
+
+    python -m apps.cli bench vo --frames 3000 --size 320x240 --json bench_vo.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Iterator
+
+import cv2
+import numpy as np
+
+from dm_vo.errors import DmVoError
+from dm_vo.transforms import make_pose
+from dm_vo.types import Frame, Intrinsics
+
+
+class PlaneSource:
+    """Endless-texture plane z = ``depth`` (world), camera circling in front of it; images, depth and GT pose."""
+
+    path = "synthetic-plane"
+
+    def __init__(self, n_frames: int, size: tuple[int, int] = (320, 240), depth: float = 2.0, seed: int = 0):
+        self.n = int(n_frames)
+        self.w, self.h = size
+        self.depth = float(depth)
+        f = 0.9 * self.w
+        self.intr = Intrinsics(f, f, (self.w - 1) / 2, (self.h - 1) / 2, self.w, self.h)
+        rng = np.random.default_rng(seed)
+        tex = rng.integers(0, 256, (96, 96), dtype=np.uint8)
+        tex = cv2.resize(tex, (1536, 1536), interpolation=cv2.INTER_CUBIC)
+        self.tex = cv2.GaussianBlur(tex, (0, 0), 1.2)
+        self.tex_m = 4.0  # the texture covers 4 m x 4 m of the plane, centred on the origin
+        self.rss_samples: list[tuple[int, float]] = []
+
+    def length_hint(self) -> int:
+        return self.n
+
+    def pose(self, i: int) -> np.ndarray:
+        a = 2 * np.pi * i / 600.0  # one loop every 600 frames
+        c = np.array([0.4 * np.cos(a), 0.3 * np.sin(2 * a), 0.15 * np.sin(a)])
+        yaw, pitch = 0.12 * np.sin(a), 0.08 * np.cos(a)
+        R = cv2.Rodrigues(np.array([pitch, yaw, 0.05 * np.sin(3 * a)]))[0]
+        return make_pose(R, c)
+
+    def render(self, T_wc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        K = self.intr.K
+        R, c = T_wc[:3, :3], T_wc[:3, 3]
+        # Plane point (X, Y, depth) -> camera: x_c = R^T (X - c). Texture pixel (u, v) <-> plane (X, Y).
+        s = self.tex.shape[0] / self.tex_m
+        A = np.array([[1 / s, 0, -self.tex_m / 2], [0, 1 / s, -self.tex_m / 2], [0, 0, 1.0]])  # tex px -> (X, Y, 1)
+        M = R.T @ np.array([[1, 0, -c[0]], [0, 1, -c[1]], [0, 0, self.depth - c[2]]])  # (X, Y, 1) -> camera
+        H = K @ M @ A
+        img = cv2.warpPerspective(self.tex, H, (self.w, self.h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+        # Depth along z of each pixel's ray hitting the plane.
+        u, v = np.meshgrid(np.arange(self.w, dtype=np.float32), np.arange(self.h, dtype=np.float32))
+        rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
+        rw_z = rays @ R[2, :].astype(np.float32)
+        lam = (self.depth - c[2]) / np.maximum(rw_z, 1e-6)
+        return img, lam.astype(np.float32)
+
+    def __iter__(self) -> Iterator[Frame]:
+        for i in range(self.n):
+            T = self.pose(i)
+            img, depth = self.render(T)
+            if i % 250 == 0 or i == self.n - 1:
+                self.rss_samples.append((i, peak_rss_mb()))
+            yield Frame(i, i / 30.0, img, self.intr, depth, T, name=f"plane_{i:05d}")
+
+
+def peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: kilobytes
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise DmVoError(f"--size {text}: expected WIDTHxHEIGHT, e.g. 320x240") from None
+    if w < 64 or h < 48:
+        raise DmVoError(f"--size {text}: too small; use at least 64x48")
+    return w, h
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="dm-vo bench vo", description=__doc__.split("\n\n")[0])
+    p.add_argument("--frames", type=int, default=3000)
+    p.add_argument("--size", default="320x240")
+    p.add_argument("--matcher", default=None, help="matcher (default: the VO config's)")
+    p.add_argument("--config", default=None, help="VO config YAML")
+    p.add_argument("--no-rerun", action="store_true", help="skip the rerun recording")
+    p.add_argument("--out", default=None, help="keep the run outputs here (default: a temporary directory)")
+    p.add_argument("--json", default=None, help="write the results as JSON")
+    p.add_argument("--no-progress", action="store_true")
+    args = p.parse_args(argv)
+    from dm_vo.vo_runner import load_vo_config, merge_config, run_sequence
+
+    cfg = load_vo_config(args.config)
+    over: dict = {}
+    if args.matcher:
+        over["matcher"] = args.matcher
+    if args.no_rerun:
+        over["rerun"] = {"enabled": False}
+    if over:
+        cfg = merge_config(cfg, over, "command line")
+    src = PlaneSource(args.frames, parse_size(args.size))
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(args.out) if args.out else Path(tmp) / "run"
+        rss0 = peak_rss_mb()
+        t0 = time.perf_counter()
+        s = run_sequence(src, out, config=cfg, progress=not args.no_progress)
+        wall = time.perf_counter() - t0
+    sec = s["seconds"]
+    n = s["frames"]
+    loop = sec["total"]
+    parts = ["decode", "matcher", "geometry", "graph", "other"]
+    breakdown = {k: {"ms_per_frame": 1000 * sec[k] / n, "percent": 100 * sec[k] / loop} for k in parts}
+    non_matcher = 100 * (loop - sec["matcher"]) / loop
+    rss = src.rss_samples
+    result = {
+        "frames": n, "size": args.size, "matcher": s["matcher"], "tracked": s["tracked_frames"], "keyframes": s["keyframes"],
+        "tracking_losses": s["tracking_losses"], "fps": s["fps"], "wall_s": wall, "breakdown": breakdown,
+        "non_matcher_percent": non_matcher, "peak_rss_mb": rss, "rss_before_mb": rss0,
+        "ate_rmse_m": (s["ate"] or {}).get("rmse"),
+    }
+    print(f"VO loop over {n} frames ({args.size}, matcher {s['matcher']}): {s['fps']:.1f} fps, "
+          f"{s['keyframes']} keyframes, {s['tracking_losses']} tracking losses, ATE {result['ate_rmse_m']}")
+    for k in parts:
+        print(f"  {k:9s} {breakdown[k]['ms_per_frame']:8.2f} ms/frame  {breakdown[k]['percent']:5.1f} %")
+    print(f"  everything but the matcher: {non_matcher:.1f} % of the loop")
+    print("  peak RSS (MB) after frame: " + ", ".join(f"{i}: {m:.0f}" for i, m in rss))
+    if len(rss) >= 3:
+        mid = rss[len(rss) // 3][1]
+        print(f"  growth from frame {rss[len(rss) // 3][0]} to the end: {rss[-1][1] - mid:+.0f} MB")
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

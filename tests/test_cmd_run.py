@@ -1,0 +1,91 @@
+"""``dm-vo run`` through the real entry point: folder and MCAP inputs, default output dir, bad input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from apps.cli import main
+from dm_vo.synth.generate import generate_sequence
+from dm_vo.synth.writers import write_sequence
+from dm_vo.trajectory_io import read_tum
+
+
+@pytest.fixture(scope="module")
+def seq_dirs(tmp_path_factory):
+    frames = generate_sequence(14, size=(256, 192), seed=4)
+    root = tmp_path_factory.mktemp("seqs")
+    folder = write_sequence(frames, root / "folder_seq", "folder")
+    mcap = write_sequence(frames, root / "seq.mcap", "mcap-foxglove", depth=False)
+    return folder, mcap
+
+
+def _err_line(capsys) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err, "expected an error message"
+    assert "Traceback" not in "\n".join(err)
+    return err[-1]
+
+
+def test_run_folder_with_depth(seq_dirs, tmp_path, capsys):
+    folder, _ = seq_dirs
+    out = tmp_path / "out"
+    assert main(["run", str(folder), "--out", str(out), "--no-progress"]) == 0
+    line = capsys.readouterr().out
+    assert str(out) in line and '"frames": 14' in line
+    s = json.loads((out / "summary.json").read_text())
+    assert s["mode"] == "rgbd" and s["tracked_frames"] == 14 and s["ate"]["rmse"] < 0.02
+    assert len(read_tum(out / "trajectory.tum")) == 14
+
+
+def test_run_mcap_monocular_default_out_dir(seq_dirs, tmp_path, monkeypatch):
+    _, mcap = seq_dirs
+    monkeypatch.chdir(tmp_path)
+    cfg = tmp_path / "vo.yaml"
+    cfg.write_text("frontend:\n  mono_init_parallax_deg: 1.0\nrerun:\n  image_every: 2\n")
+    assert main(["run", str(mcap), "--config", str(cfg), "--no-progress", "--max-frames", "12"]) == 0
+    out = tmp_path / "runs" / "seq"
+    s = json.loads((out / "summary.json").read_text())
+    assert s["mode"] == "monocular" and s["frames"] == 12 and s["tracked_frames"] >= 8
+
+
+@pytest.mark.parametrize("case", ["missing", "empty", "truncated_mcap", "no_intrinsics", "unreadable", "bad_matcher", "bad_config"])
+def test_bad_input_one_line_error_and_no_output(seq_dirs, tmp_path, capsys, case):
+    folder, mcap = seq_dirs
+    src = tmp_path / "src"
+    extra: list[str] = []
+    if case == "missing":
+        src = tmp_path / "does_not_exist"
+    elif case == "empty":
+        src.mkdir()
+    elif case == "truncated_mcap":
+        src = tmp_path / "cut.mcap"
+        data = Path(mcap).read_bytes()
+        src.write_bytes(data[: len(data) // 3])
+    elif case == "no_intrinsics":
+        src.mkdir()
+        for i in range(3):
+            cv2.imwrite(str(src / f"{i:03d}.png"), np.random.default_rng(i).integers(0, 255, (64, 64, 3), dtype=np.uint8))
+    elif case == "unreadable":
+        src.mkdir()
+        for i in range(3):
+            (src / f"{i:03d}.png").write_bytes(b"not a png")
+        extra = ["--intrinsics", "50,50,32,32"]
+    elif case == "bad_matcher":
+        src = folder
+        extra = ["--matcher", "nosuchmatcher"]
+    elif case == "bad_config":
+        src = folder
+        cfg = tmp_path / "bad.yaml"
+        cfg.write_text("frontend:\n  no_such_key: 1\n")
+        extra = ["--config", str(cfg)]
+    out = tmp_path / "out"
+    code = main(["run", str(src), "--out", str(out), "--no-progress", *extra])
+    assert code != 0
+    line = _err_line(capsys)
+    assert line.startswith("dm-vo run: error:")
+    assert not out.exists()

@@ -1,0 +1,58 @@
+"""dm_vo adapter over the matcher API (registry name "deepmatcher") and the confidence-coloured drawing."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from dm_vo.errors import DmVoError
+from dm_vo.matchers import create_matcher
+from dm_vo.viz.draw_matches import confidence_colors, draw_matches
+from matcher.checkpoint import save_checkpoint
+from matcher.config import load_preset
+from matcher.model import DeepMatcher
+
+
+@pytest.fixture
+def ckpt(tmp_path):
+    torch.manual_seed(0)
+    net = DeepMatcher(load_preset("deepmatcher-cpu", dict(
+        stem_dim=8, backbone_widths=[8, 16, 32], coarse_dim=32, fine_dim=16, num_units=1, fine_units=1,
+        fine_head_dim=32, resolution=[96, 64], match_threshold=0.0, confidence_threshold=0.0)))
+    return save_checkpoint(tmp_path / "tiny.pt", net)
+
+
+def test_adapter_matches_interface(ckpt):
+    m = create_matcher("deepmatcher", weights=str(ckpt), precision="fp32")
+    rng = np.random.default_rng(0)
+    a = rng.integers(0, 256, (70, 100, 3), dtype=np.uint8)
+    b = rng.integers(0, 256, (64, 96), dtype=np.uint8)
+    res = m.match(a, b)
+    assert len(res) > 0 and res.kpts0.dtype == np.float32 and res.confidence.shape == (len(res),)
+    again = m.match_features(m.extract(a), m.extract(b))
+    assert np.array_equal(res.kpts1, again.kpts1) and np.array_equal(res.confidence, again.confidence)
+    assert m.trained and m.preset == "deepmatcher-cpu"
+
+
+def test_adapter_errors_are_dmvo_errors(ckpt, tmp_path):
+    with pytest.raises(DmVoError, match="not found"):
+        create_matcher("deepmatcher", weights=str(tmp_path / "none.pt"))
+    m = create_matcher("deepmatcher", weights=str(ckpt), precision="fp32")
+    with pytest.raises(DmVoError):
+        m.extract(np.zeros((3, 3), np.uint8))
+
+
+def test_draw_matches_colours_by_confidence():
+    a = np.zeros((40, 50), np.uint8)
+    b = np.zeros((30, 60, 3), np.uint8)
+    k0 = np.array([[10.0, 10.0], [30.0, 20.0]], np.float32)
+    k1 = np.array([[5.0, 5.0], [40.0, 25.0]], np.float32)
+    conf = np.array([0.1, 0.95], np.float32)
+    img = draw_matches(a, b, k0, k1, conf)
+    assert img.shape == (40, 110, 3)
+    cols = confidence_colors(conf)
+    assert not np.array_equal(cols[0], cols[1])
+    assert np.array_equal(img[20, 30], cols[1])  # the high-confidence keypoint dot has its colour
+    assert np.array_equal(img[5, 55], cols[0])  # the low-confidence one in image B (shifted by A's width)
+    assert draw_matches(a, b, k0[:0], k1[:0], conf[:0]).sum() == 0
