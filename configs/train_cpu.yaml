@@ -1,4 +1,4 @@
-# CPU preset (deepmatcher-cpu) on 2 cores: 320x240, batch 4, bf16 autocast, coarse + fine losses from the start.
+# CPU preset (deepmatcher-cpu) on 2 cores: 320x240, batch 4, fp32 (see train.amp), coarse + fine losses from the start.
 # Homography pairs of real photos plus synthetic RGB-D scenes (ScanNet layout) with real parallax.
 model:
   preset: deepmatcher-cpu
@@ -22,7 +22,7 @@ optim:
   min_lr_ratio: 0.05
 train:
   device: cpu
-  amp: bf16
+  amp: none  # this host is AVX2-only (no native bf16): bf16 autocast measured ~280 s/step vs fp32 far less; use bf16 only on bf16-capable CPUs/GPUs
   threads: 2
   ckpt_every_min: 5
   val_every: 200

@@ -12,7 +12,7 @@ optim:
   total_steps: 20000
 train:
   device: cpu
-  amp: bf16
+  amp: none    # measured on this 2-core machine (no AVX-512): bf16 autocast is ~5x SLOWER than fp32 (slow_conv2d path)
   threads: 2
   ckpt_every_min: 5
   val_every: 200
