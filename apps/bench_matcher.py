@@ -88,9 +88,17 @@ class Runner:
             return int(self.net({"image0": self.x0, "image1": self.x1})["keypoints0"].shape[0])
 
     def warmup_and_count(self) -> None:
+        # DeepMatcher's MACs are counted on its reference path: FlopCounterMode does not see the oneDNN fused
+        # conv+activation ops of the inference path (same arithmetic, see matcher/fusion.py); then warm that path up.
+        fast = getattr(self.net, "fast_inference", None)
+        if fast is not None:
+            self.net.fast_inference = False
         with FlopCounterMode(display=False) as fc:
             self._call()
         self.macs = fc.get_total_flops() / 2
+        if fast is not None:
+            self.net.fast_inference = fast
+            self._call()
 
     def run(self) -> None:
         t0 = time.perf_counter()
@@ -100,7 +108,8 @@ class Runner:
 
 
 def slimformer_scaling(dim: int, tokens: int, dtype: torch.dtype, reps: int) -> dict[int, float]:
-    """Median seconds of one SlimFormer self layer at 1x, 2x, 4x ``tokens`` (runs alternated)."""
+    """Median seconds of one SlimFormer self layer at 1x, 2x, 4x ``tokens`` (runs alternated), on the inference
+    path the network uses under ``inference_mode`` (``SlimFormerLayer.forward_fast``)."""
     from matcher.geometry import token_grid
     from matcher.rope import RoPE2D
     from matcher.slimformer import SlimFormerLayer
@@ -108,18 +117,19 @@ def slimformer_scaling(dim: int, tokens: int, dtype: torch.dtype, reps: int) -> 
     torch.manual_seed(0)
     layer = SlimFormerLayer(dim).eval()
     rope = RoPE2D(dim)
-    inputs = {}
-    for f in (1, 2, 4):
-        n = tokens * f
-        inputs[f] = (torch.randn(1, n, dim), rope.tables(token_grid((f, tokens))))
     times: dict[int, list[float]] = {1: [], 2: [], 4: []}
     with torch.inference_mode(), _autocast(dtype):
+        inputs = {}
+        for f in (1, 2, 4):
+            u = torch.randn(1, tokens * f, dim)
+            pdt = torch.get_autocast_dtype("cpu") if torch.is_autocast_enabled("cpu") else u.dtype
+            inputs[f] = (u, rope.fast_table(("grid", f), lambda f=f: token_grid((f, tokens)), u.device, pdt))
         for f, (u, t) in inputs.items():
-            layer(u, u, t, t)
+            layer.forward_fast(u, u, t, t)
         for _ in range(reps):
             for f, (u, t) in inputs.items():
                 t0 = time.perf_counter()
-                layer(u, u, t, t)
+                layer.forward_fast(u, u, t, t)
                 times[f].append(time.perf_counter() - t0)
     return {f: statistics.median(v) for f, v in times.items()}
 

@@ -9,6 +9,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from matcher.fusion import ConvAct, fold_conv_bn
+
 
 def conv1x1(cin: int, cout: int, stride: int = 1) -> nn.Conv2d:
     return nn.Conv2d(cin, cout, 1, stride=stride, bias=False)
@@ -78,4 +80,49 @@ class ResNetFPN(nn.Module):
         p3 = self.out3(x3)
         p2 = self.smooth2(self.out2(x2) + _up2(p3))
         p1 = self.smooth1(self.out1(x1) + _up2(p2))
+        return p3, p1
+
+
+class FusedBasicBlock(nn.Module):
+    """Inference form of ``BasicBlock``: BatchNorms folded, ReLU and the residual add fused into the convs."""
+
+    def __init__(self, block: BasicBlock) -> None:
+        super().__init__()
+        self.conv1 = ConvAct(fold_conv_bn(block.conv1, block.bn1), "relu")
+        self.conv2 = ConvAct(fold_conv_bn(block.conv2, block.bn2), "relu")
+        ds = block.downsample
+        self.downsample = None if ds is None else ConvAct(fold_conv_bn(ds[0], ds[1]))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        shortcut = x if self.downsample is None else self.downsample(x)
+        return self.conv2(self.conv1(x), residual=shortcut)  # relu(x' + bn2(conv2(.)))
+
+
+class FusedResNetFPN(nn.Module):
+    """Inference copy of a ``ResNetFPN`` (eval statistics folded; not trainable); same outputs up to rounding."""
+
+    def __init__(self, net: ResNetFPN) -> None:
+        super().__init__()
+        self.stem = ConvAct(fold_conv_bn(net.stem[0], net.stem[1]), "relu")
+        self.layers = nn.ModuleList(
+            nn.Sequential(*(FusedBasicBlock(b) for b in layer)) for layer in (net.layer1, net.layer2, net.layer3)
+        )
+        self.out3, self.out2, self.out1 = ConvAct(net.out3), ConvAct(net.out2), ConvAct(net.out1)
+        slope2, slope1 = net.smooth2[2].negative_slope, net.smooth1[2].negative_slope
+        self.smooth2 = nn.ModuleList(
+            [ConvAct(fold_conv_bn(net.smooth2[0], net.smooth2[1]), "leaky_relu", slope2), ConvAct(net.smooth2[3])]
+        )
+        self.smooth1 = nn.ModuleList(
+            [ConvAct(fold_conv_bn(net.smooth1[0], net.smooth1[1]), "leaky_relu", slope1), ConvAct(net.smooth1[3])]
+        )
+        for p in self.parameters():
+            p.requires_grad_(False)
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        x1 = self.layers[0](self.stem(x))
+        x2 = self.layers[1](x1)
+        x3 = self.layers[2](x2)
+        p3 = self.out3(x3)
+        p2 = self.smooth2[1](self.smooth2[0](self.out2(x2, residual=_up2(p3))))
+        p1 = self.smooth1[1](self.smooth1[0](self.out1(x1, residual=_up2(p2))))
         return p3, p1

@@ -15,10 +15,12 @@ def dual_softmax(
     temperature: float,
     mask0: torch.Tensor | None = None,
     mask1: torch.Tensor | None = None,
+    fused: bool = False,
 ) -> torch.Tensor:
     """G = softmax_dim1(S) * softmax_dim2(S), S = <f0, f1> / (C tau); [B,N0,C] x [B,N1,C] -> [B,N0,N1] fp32.
 
-    Entries involving a masked-out (padded) token are exactly 0.
+    Entries involving a masked-out (padded) token are exactly 0. ``fused`` (inference, no autograd): the scale is
+    applied to f0 instead of S and the product is taken in place (equal up to float rounding, one pass less).
     """
     dev_type = feat0.device.type
     no_autocast = (
@@ -28,14 +30,20 @@ def dual_softmax(
     )
     with no_autocast:
         f0, f1 = feat0.float(), feat1.float()
-        sim = torch.einsum("bnc,bmc->bnm", f0, f1) / (f0.shape[-1] * temperature)
+        if fused:
+            sim = torch.bmm(f0 * (1.0 / (f0.shape[-1] * temperature)), f1.transpose(1, 2))
+        else:
+            sim = torch.einsum("bnc,bmc->bnm", f0, f1) / (f0.shape[-1] * temperature)
         valid = None
         if mask0 is not None or mask1 is not None:
             m0 = mask0 if mask0 is not None else torch.ones(sim.shape[:2], dtype=torch.bool, device=sim.device)
             m1 = mask1 if mask1 is not None else torch.ones(sim.shape[0::2], dtype=torch.bool, device=sim.device)
             valid = m0[:, :, None] & m1[:, None, :]
             sim = sim.masked_fill(~valid, _NEG)
-        conf = torch.softmax(sim, 1) * torch.softmax(sim, 2)
+        if fused:
+            conf = torch.softmax(sim, 2).mul_(torch.softmax(sim, 1))
+        else:
+            conf = torch.softmax(sim, 1) * torch.softmax(sim, 2)
         if valid is not None:
             conf = conf.masked_fill(~valid, 0.0)
     return conf

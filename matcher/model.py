@@ -8,18 +8,27 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from matcher.backbone import ResNetFPN
+from matcher.backbone import FusedResNetFPN, ResNetFPN
 from matcher.coarse import dual_softmax, mutual_nearest
 from matcher.config import MatcherConfig
 from matcher.errors import MatcherError
 from matcher.fine import FineHead, crop_windows
 from matcher.ftm import FeatureTransition
+from matcher.fusion import cached, module_key, use_fast_path
 from matcher.geometry import token_centers, token_grid, window_offsets
 from matcher.rope import RoPE2D
 from matcher.slimformer import SlimFormerStack
 
 
 class DeepMatcher(nn.Module):
+    """See the module docstring. In eval mode with autograd off (``torch.inference_mode`` / ``no_grad``) the network
+    runs a fused inference path (BatchNorm folded into the convs, channels-last backbone, fused SlimFormer weights,
+    cached RoPE tables) that equals the reference path up to float rounding; ``fast_inference = False`` turns it off.
+    Training (train mode or autograd on) always runs the reference path."""
+
+    fast_inference: bool = True
+    channels_last: bool = True
+
     def __init__(self, config: MatcherConfig) -> None:
         super().__init__()
         self.config = c = config
@@ -38,15 +47,39 @@ class DeepMatcher(nn.Module):
         """Backbone + FTM: {'feat_c': [B,N,C] tokens before the SlimFormer, 'feat_f': [B,Cf,H/2,W/2], hw_c, hw_i}."""
         if image.dim() != 4 or image.shape[1] != 1 or image.shape[2] % 8 or image.shape[3] % 8:
             raise MatcherError(f"DeepMatcher: expected images [B,1,H,W] with H, W multiples of 8; got {list(image.shape)}")
-        coarse, fine = self.backbone(image)
+        if use_fast_path(self):
+            backbone = self._fused_backbone()
+            fmt = torch.channels_last if self.channels_last else torch.contiguous_format
+            coarse, fine = backbone(image.contiguous(memory_format=fmt))
+        else:
+            coarse, fine = self.backbone(image)
         coarse = self.ftm(coarse)
         hc, wc = coarse.shape[2:]
         return {
-            "feat_c": coarse.flatten(2).transpose(1, 2),
+            "feat_c": coarse.flatten(2).transpose(1, 2).contiguous(),
             "feat_f": fine,
             "hw_c": (int(hc), int(wc)),
             "hw_i": (int(image.shape[2]), int(image.shape[3])),
         }
+
+    def _fused_backbone(self) -> nn.Module:
+        """Eval copy of the backbone with BatchNorm folded into the convs (rebuilt when any weight/stat changes)."""
+        def build() -> nn.Module:
+            fused = FusedResNetFPN(self.backbone)
+            return fused.to(memory_format=torch.channels_last) if self.channels_last else fused
+        return cached(self, "_fused_backbone_cache", (module_key(self.backbone), self.channels_last), build)
+
+    def _table_dtype(self, x: torch.Tensor) -> torch.dtype:
+        """dtype the SlimFormer projections produce for input x (the autocast dtype when autocast is on)."""
+        dev = x.device.type
+        if torch.amp.is_autocast_available(dev) and torch.is_autocast_enabled(dev):
+            return torch.get_autocast_dtype(dev)
+        return x.dtype
+
+    def _grid_table(self, hw: tuple[int, int], x: torch.Tensor):
+        return self.coarse_rope.fast_table(
+            ("grid", hw), lambda: token_grid(hw, device=x.device), x.device, self._table_dtype(x)
+        )
 
     def _encode_pair(self, image0: torch.Tensor, image1: torch.Tensor) -> tuple[dict, dict]:
         if image0.shape == image1.shape:
@@ -63,10 +96,18 @@ class DeepMatcher(nn.Module):
     ) -> dict:
         """SlimFormer stack + dual softmax on two ``encode`` outputs. Masks [B,N] (True = valid token) are optional."""
         dev = enc0["feat_c"].device
-        rope0 = self.coarse_rope.tables(token_grid(enc0["hw_c"], device=dev))
-        rope1 = rope0 if enc1["hw_c"] == enc0["hw_c"] else self.coarse_rope.tables(token_grid(enc1["hw_c"], device=dev))
-        feat_c0, feat_c1 = self.coarse_stack(enc0["feat_c"], enc1["feat_c"], rope0, rope1, mask0, mask1)
-        conf = dual_softmax(feat_c0, feat_c1, self.config.temperature, mask0, mask1)
+        if use_fast_path(self):
+            t0 = self._grid_table(enc0["hw_c"], enc0["feat_c"])
+            t1 = self._grid_table(enc1["hw_c"], enc1["feat_c"])
+            feat_c0, feat_c1 = self.coarse_stack.forward_fast(enc0["feat_c"], enc1["feat_c"], t0, t1, mask0, mask1)
+            conf = dual_softmax(feat_c0, feat_c1, self.config.temperature, mask0, mask1, fused=True)
+        else:
+            rope0 = self.coarse_rope.tables(token_grid(enc0["hw_c"], device=dev))
+            rope1 = (
+                rope0 if enc1["hw_c"] == enc0["hw_c"] else self.coarse_rope.tables(token_grid(enc1["hw_c"], device=dev))
+            )
+            feat_c0, feat_c1 = self.coarse_stack(enc0["feat_c"], enc1["feat_c"], rope0, rope1, mask0, mask1)
+            conf = dual_softmax(feat_c0, feat_c1, self.config.temperature, mask0, mask1)
         return {
             "feat_c0": feat_c0,
             "feat_c1": feat_c1,
@@ -106,8 +147,14 @@ class DeepMatcher(nn.Module):
         """
         w0 = crop_windows(coarse["feat_f0"], b_ids, i_ids, coarse["hw0_c"][1])
         w1 = crop_windows(coarse["feat_f1"], b_ids, j_ids, coarse["hw1_c"][1])
-        rope = self.fine_rope.tables(window_offsets(device=w0.device))
-        w0, w1 = self.fine_stack(w0, w1, rope, rope)
+        if use_fast_path(self):
+            rope_f = self.fine_rope.fast_table(
+                "window", lambda: window_offsets(device=w0.device), w0.device, self._table_dtype(w0)
+            )
+            w0, w1 = self.fine_stack.forward_fast(w0, w1, rope_f, rope_f)
+        else:
+            rope = self.fine_rope.tables(window_offsets(device=w0.device))
+            w0, w1 = self.fine_stack(w0, w1, rope, rope)
         logits, offset = self.fine_head(torch.cat([w0, w1], dim=-1))
         logits, offset = logits.float(), offset.float()
         return {"confidence_logits": logits, "confidence": torch.sigmoid(logits), "offset": offset}

@@ -12,12 +12,14 @@ Cost is linear in the number of tokens (16 C^2 MACs per token).
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from matcher.rope import RoPE2D
+from matcher.fusion import cached, module_key
+from matcher.rope import FastTable, RoPE2D, rotate
 
 Tables = tuple[torch.Tensor, torch.Tensor]
 
@@ -75,6 +77,75 @@ class SlimFormerLayer(nn.Module):
         out = self.norm2(self.ffn(torch.cat([u, m], dim=-1)))
         return u + self.xi * out
 
+    # ---- inference path (eval, no autograd): same maths, fused weights, fewer passes over [B,N,C] ----------------
+    def _fused(self) -> SimpleNamespace:
+        return cached(self, "_fused_cache", module_key(self), self._build_fused)
+
+    def _build_fused(self) -> SimpleNamespace:
+        """Derived weights. With P = g_q*K~: Lin(P) = K~ (g_q w_k) and sum b P = g_q * sum b K~; with Lam = g_k*V,
+        V = X Wv^T + bv: Lin(Lam) = X (Wv^T diag(g_k) Wm^T) + (bv diag(g_k) Wm^T + bm), one [C,C] weight per
+        sample, so P, Lam and V are never formed. FFN([U||M]) = W1u U + W1m M (no concat; W1u U joins the Q/K
+        projection), 1/sqrt(C) is folded into the importance weights and xi into the second LayerNorm."""
+        c, s = self.dim, self._scale
+        w1, b1 = self.ffn[0].weight, self.ffn[0].bias
+        wq, wk, bq, bk = self.q_proj.weight, self.k_proj.weight, self.q_proj.bias, self.k_proj.bias
+        return SimpleNamespace(
+            w_self=torch.cat([wq, wk, w1[:, :c]]), b_self=torch.cat([bq, bk, b1]),  # U = R: q | k | W1u U + b1
+            w_u=torch.cat([wq, w1[:, :c]]), b_u=torch.cat([bq, b1]), w_r=wk, b_r=bk,
+            wv_t=self.v_proj.weight.t().contiguous(), bv=self.v_proj.bias,
+            wa=(self.q_imp.weight[0] * s).contiguous(), ba=self.q_imp.bias * s,
+            wk=self.k_imp.weight[0] * s, bk=(self.k_imp.bias * s).reshape(1, 1, 1),
+            wm_t=self.mlp.weight.t().contiguous(), bm=self.mlp.bias,
+            w1m_t=w1[:, c:].t().contiguous(), w2=self.ffn[2].weight, b2=self.ffn[2].bias,
+            ln1=(self.norm1.weight, self.norm1.bias, self.norm1.eps),
+            ln2=(self.xi * self.norm2.weight, self.xi * self.norm2.bias, self.norm2.eps),
+        )
+
+    def forward_fast(
+        self,
+        u: torch.Tensor,
+        r: torch.Tensor,
+        rope_u: FastTable,
+        rope_r: FastTable,
+        mask_u: torch.Tensor | None = None,
+        mask_r: torch.Tensor | None = None,
+        out: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """``forward`` for inference with ``RoPE2D.fast_table`` tables; a self layer when ``r is u``. ``out`` may be
+        ``u`` itself (the update is then written in place)."""
+        f = self._fused()
+        bsz, nu, c = u.shape
+        if r is u:
+            proj = F.linear(u, f.w_self, f.b_self)  # [B,N,6C]
+            qk = rotate(proj[..., : 2 * c].unflatten(-1, (2, c)), _per_pair(rope_u))  # [B,N,2,C]
+            q, k, h_u = qk[:, :, 0], qk[:, :, 1], proj[..., 2 * c :]
+        else:
+            pu = F.linear(u, f.w_u, f.b_u)
+            q, k, h_u = rotate(pu[..., :c], rope_u), rotate(F.linear(r, f.w_r, f.b_r), rope_r), pu[..., c:]
+        v_in = u if self.v_source == "query" else r
+        dt = q.dtype
+        la = torch.addmv(f.ba.to(dt).expand(bsz * nu), q.reshape(bsz * nu, c), f.wa.to(dt)).view(bsz, nu, 1)
+        a = _masked_softmax(la, mask_u).to(dt)
+        g_q = torch.bmm(a.transpose(1, 2), q)  # [B,1,C]
+        lb = torch.baddbmm(f.bk.to(dt), k, (g_q * f.wk.to(dt)).transpose(1, 2))  # [B,Nr,1] = Lin(P)/sqrt C
+        b = _masked_softmax(lb, mask_r).to(dt)
+        g_k = g_q * torch.bmm(b.transpose(1, 2), k)  # [B,1,C] = sum b P
+        w_lam = torch.matmul(f.wv_t.to(dt) * g_k, f.wm_t.to(dt))  # [B,C,C]
+        b_lam = torch.matmul(f.bv.to(dt) * g_k, f.wm_t.to(dt)) + f.bm.to(dt)  # [B,1,C]
+        x = torch.baddbmm(q, v_in.to(dt), w_lam)  # Q~ + Lin(Lam) - b_lam
+        m = F.layer_norm(x.add_(b_lam), (c,), *f.ln1[:2], f.ln1[2])
+        h = h_u.reshape(bsz * nu, h_u.shape[-1])
+        h = h.addmm_(m.reshape(bsz * nu, c).to(h.dtype), f.w1m_t.to(h.dtype))  # in place: W1u U + b1 + W1m M
+        y = F.layer_norm(F.linear(F.gelu(h), f.w2, f.b2), (c,), *f.ln2[:2], f.ln2[2]).view(bsz, nu, c)
+        return torch.add(u, y, out=out) if out is not None else u + y
+
+
+def _per_pair(table: FastTable) -> FastTable:
+    """A [N, ...] table broadcast over the q|k axis of [B,N,2,C]."""
+    if isinstance(table, torch.Tensor):
+        return table.unsqueeze(-2)
+    return table[0].unsqueeze(-3), table[1].unsqueeze(-3)
+
 
 class SlimFormerStack(nn.Module):
     """``num_units`` units, each: A <- S(A,A); B <- S(B,B); A <- X(A,B); B <- X(B,A') with A' the updated A.
@@ -114,6 +185,37 @@ class SlimFormerStack(nn.Module):
                 b = self_layer(b, b, rope_b, rope_b, mask_b, mask_b)
             a = cross_layer(a, b, rope_a, rope_b, mask_a, mask_b)
             b = cross_layer(b, a, rope_b, rope_a, mask_b, mask_a)
+        return a, b
+
+
+    def forward_fast(
+        self,
+        a: torch.Tensor,
+        b: torch.Tensor,
+        rope_a: FastTable,
+        rope_b: FastTable,
+        mask_a: torch.Tensor | None = None,
+        mask_b: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``forward`` for inference (``SlimFormerLayer.forward_fast``): same-size A and B live in one [2B,N,C]
+        buffer that the cross layers update in place, so no per-unit concatenation."""
+        nb = a.shape[0]
+        batch = a.shape == b.shape and rope_a is rope_b and (mask_a is None) == (mask_b is None)
+        if batch:
+            ab = torch.cat([a, b], 0)
+            mask_ab = None if mask_a is None else torch.cat([mask_a, mask_b], 0)
+            a, b = ab[:nb], ab[nb:]
+        else:
+            a, b = a.contiguous().clone(), b.contiguous().clone()  # updated in place: never the caller's tensors
+        for self_layer, cross_layer in zip(self.self_layers, self.cross_layers):
+            if batch:
+                ab = self_layer.forward_fast(ab, ab, rope_a, rope_a, mask_ab, mask_ab)
+                a, b = ab[:nb], ab[nb:]
+            else:
+                a = self_layer.forward_fast(a, a, rope_a, rope_a, mask_a, mask_a)
+                b = self_layer.forward_fast(b, b, rope_b, rope_b, mask_b, mask_b)
+            cross_layer.forward_fast(a, b, rope_a, rope_b, mask_a, mask_b, out=a)
+            cross_layer.forward_fast(b, a, rope_b, rope_a, mask_b, mask_a, out=b)
         return a, b
 
 
