@@ -32,6 +32,8 @@ frontend:
   mono_ratio_parallax_deg: 180.0
   assoc_radius_px: 1.5
   min_structure_points: 20
+  refine_tracking: false
+  scale_seed_points: 300
 two_view:
   method: prosac
   threshold_px: 1.0
@@ -52,6 +54,7 @@ pnp:
   confidence: 0.999
   min_inliers: 12
   refine: true
+  ransac_max_points: 400
 graph:
   robust: huber
   robust_k: 1.345

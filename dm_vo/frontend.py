@@ -24,7 +24,13 @@ import numpy as np
 from dm_vo.geometry.pnp import PnPConfig, solve_pnp
 from dm_vo.geometry.scale import SparseDepth, backproject, depth_at, scale_from_known_depth
 from dm_vo.geometry.triangulate import triangulate
-from dm_vo.geometry.two_view import TwoViewConfig, TwoViewResult, estimate_relative_pose, normalize_points
+from dm_vo.geometry.two_view import (
+    TwoViewConfig,
+    TwoViewResult,
+    compensated_parallax_deg,
+    estimate_relative_pose,
+    normalize_points,
+)
 from dm_vo.graph import GraphConfig, PoseGraph, sigmas_from_inliers
 from dm_vo.matchers.base import Matcher, Matches
 from dm_vo.transforms import invert_pose, make_pose, rotation_angle_deg
@@ -55,6 +61,8 @@ class FrontendConfig:
     mono_ratio_parallax_deg: float = 180.0  # above: E direction + depth-ratio scale instead of PnP (180: PnP first)
     assoc_radius_px: float = 1.5  # sparse depth lookup radius (detector-free matchers move keypoints)
     min_structure_points: int = 20  # a monocular keyframe needs this many 3-D points
+    refine_tracking: bool = False  # weighted E refinement on every tracked frame too (not only keyframe edges)
+    scale_seed_points: int = 300  # at most this many matches triangulated for the PnP seed's depth ratio
 
 
 @dataclass
@@ -182,7 +190,8 @@ class Frontend:
             if self.mono:
                 return self._mono_initialise(frame, feats)
             return self._start_segment(frame, feats)
-        rel = self._relative(self._current, frame, feats)
+        track_refine = None if self.cfg.refine_tracking else False
+        rel = self._relative(self._current, frame, feats, track_refine)
         kf = self._current
         if rel is None:
             # Fall back to the recent keyframes before declaring the frame lost.
@@ -190,7 +199,7 @@ class Frontend:
                 cand = self._kfs.get(kid)
                 if cand is None or cand.segment != self._segment:
                     continue
-                rel = self._relative(cand, frame, feats)
+                rel = self._relative(cand, frame, feats, track_refine)
                 if rel is not None:
                     kf = cand
                     break
@@ -204,6 +213,12 @@ class Frontend:
         if rel.method == "rotation":
             self.stats["rotation_only"] += 1
         if self._needs_keyframe(kf, rel, frame):
+            if track_refine is False:
+                # The keyframe edge gets the refined two-view pose (geometry only: the matches are reused).
+                t = time.perf_counter()
+                refined = self._relative_from_matches(kf, frame, rel.matches)
+                self.timings["geometry"] += time.perf_counter() - t
+                rel = refined if refined is not None else rel
             event = self._add_keyframe(frame, feats, kf, rel)
             if event is not None:
                 self.stats["tracked"] += 1
@@ -244,19 +259,23 @@ class Frontend:
             return kf.sparse.lookup(kpts0, self.cfg.assoc_radius_px)
         return np.zeros(len(kpts0))
 
-    def _relative(self, kf: _Keyframe, frame: Frame, feats: Any) -> _Relative | None:
+    def _relative(self, kf: _Keyframe, frame: Frame, feats: Any, refine: bool | None = None) -> _Relative | None:
         t = time.perf_counter()
         m = self.matcher.match_features(kf.feats, feats)
         self.timings["matcher"] += time.perf_counter() - t
         t = time.perf_counter()
         try:
-            return self._relative_from_matches(kf, frame, m)
+            return self._relative_from_matches(kf, frame, m, refine)
         finally:
             self.timings["geometry"] += time.perf_counter() - t
 
-    def _relative_from_matches(self, kf: _Keyframe, frame: Frame, m: Matches) -> _Relative | None:
+    def _relative_from_matches(self, kf: _Keyframe, frame: Frame, m: Matches, refine: bool | None = None) -> _Relative | None:
+        """``refine``: override of the two-view refinement (None: the two_view config's)."""
         intr0, intr1 = kf.frame.intrinsics, frame.intrinsics
-        tv = estimate_relative_pose(m.kpts0, m.kpts1, m.confidence, intr0, intr1, self.tv_cfg)
+        # Plain tracking frames of a depth run (refine False) get their pose from PnP: no planar model selection.
+        fast = refine is False and not self.mono
+        tv = estimate_relative_pose(m.kpts0, m.kpts1, m.confidence, intr0, intr1, self.tv_cfg, refine=refine,
+                                    select_model=not fast)
         if not tv.ok or tv.num_inliers < self.cfg.min_track_inliers:
             return self._pnp_only(kf, frame, m, tv)
         k0, k1 = m.kpts0[tv.inliers], m.kpts1[tv.inliers]
@@ -266,8 +285,12 @@ class Frontend:
         # Scale guess for the PnP seed: known depth vs unit-baseline triangulation.
         s = 0.0
         if tv.model != "rotation":
-            X, ok = triangulate(tv.R, tv.t, x0, normalize_points(k1, intr1), min_angle_deg=0.2)
-            s, _, _ = scale_from_known_depth(z[ok & known], X[ok & known, 2], min_points=6)
+            # A depth ratio is a median: an evenly spaced subset of the known-depth matches gives the same scale.
+            sel = np.flatnonzero(known)
+            if len(sel) > self.cfg.scale_seed_points > 0:
+                sel = sel[np.linspace(0, len(sel) - 1, self.cfg.scale_seed_points).astype(int)]
+            X, ok = triangulate(tv.R, tv.t, x0[sel], normalize_points(k1[sel], intr1), min_angle_deg=0.2)
+            s, _, _ = scale_from_known_depth(z[sel][ok], X[ok, 2], min_points=6)
             s = 0.0 if not np.isfinite(s) else s
         if self.mono and s > 0 and tv.model != "rotation" and tv.parallax_deg >= self.cfg.mono_ratio_parallax_deg:
             # Enough parallax: the essential matrix (all inliers) gives R and the direction, the keyframe's
@@ -280,6 +303,11 @@ class Frontend:
                 inl = np.zeros(len(m), bool)
                 idx = np.flatnonzero(tv.inliers)[known]
                 inl[idx[pnp.inliers]] = True
+                if fast:
+                    # Without model selection E's rotation can be the wrong planar twin: the keyframe policy's
+                    # parallax comes from the metric PnP rotation instead.
+                    tv.parallax_deg = float(np.median(compensated_parallax_deg(
+                        pnp.R, normalize_points(m.kpts0[inl], intr0), normalize_points(m.kpts1[inl], intr1))))
                 T_kc = invert_pose(make_pose(pnp.R, pnp.t))
                 return _Relative(T_kc, pnp.num_inliers, pnp.rms_px, tv, m, inl, "pnp")
         if tv.model == "rotation" and self.mono:

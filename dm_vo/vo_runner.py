@@ -56,7 +56,7 @@ class VOConfig:
     matcher_options: dict = field(default_factory=dict)
     frontend: FrontendConfig = field(default_factory=FrontendConfig)
     two_view: TwoViewConfig = field(default_factory=TwoViewConfig)
-    pnp: PnPConfig = field(default_factory=PnPConfig)
+    pnp: PnPConfig = field(default_factory=lambda: PnPConfig(ransac_max_points=400))  # VO: bounded RANSAC cost
     graph: GraphConfig = field(default_factory=GraphConfig)
     rerun: RerunConfig = field(default_factory=RerunConfig)
     map: MapConfig = field(default_factory=MapConfig)

@@ -123,3 +123,20 @@ def test_normalize_points_undistorts():
     pix, _ = cv2.projectPoints(np.column_stack((xn, np.ones(50))), np.zeros(3), np.zeros(3), intr.K, np.array(intr.dist))
     back = normalize_points(pix.reshape(-1, 2), intr)
     assert np.abs(back - xn).max() < 1e-4
+
+
+def test_refine_override_matches_config():
+    """``refine=False`` is the unrefined estimate (what VO uses on plain tracking frames); ``refine=True``
+    equals ``config.refine=True``; both recover the pose, the refined one at least as well on average."""
+    errs = {False: [], True: []}
+    for seed in range(4):
+        k0, k1, conf, R, t, _ = scene(seed, noise=0.8)
+        cfg = TwoViewConfig(refine=True)
+        a = estimate_relative_pose(k0, k1, conf, K, K, cfg, refine=True)
+        b = estimate_relative_pose(k0, k1, conf, K, K, cfg)
+        assert np.allclose(a.R, b.R) and np.allclose(a.t, b.t)
+        for ref in (False, True):
+            r = estimate_relative_pose(k0, k1, conf, K, K, cfg, refine=ref)
+            assert r.ok and rotation_angle_deg(r.R.T @ R) < 0.5 and angle_between_deg(r.t, t) < 6.0
+            errs[ref].append(angle_between_deg(r.t, t) + rotation_angle_deg(r.R.T @ R))
+    assert np.mean(errs[True]) <= np.mean(errs[False]) * 1.1

@@ -21,6 +21,7 @@ class PnPConfig:
     confidence: float = 0.999
     min_inliers: int = 12
     refine: bool = True
+    ransac_max_points: int = 0  # RANSAC on at most this many evenly spaced points (0: all); inliers and LM use all
 
 
 @dataclass
@@ -66,9 +67,12 @@ def solve_pnp(
     use_guess = R_init is not None and t_init is not None
     rvec0 = cv2.Rodrigues(np.asarray(R_init, np.float64))[0] if use_guess else None
     tvec0 = np.asarray(t_init, np.float64).reshape(3, 1).copy() if use_guess else None
+    sub = np.arange(n)
+    if 0 < cfg.ransac_max_points < n:
+        sub = np.linspace(0, n - 1, cfg.ransac_max_points).astype(int)
     try:
         ok, rvec, tvec, idx = cv2.solvePnPRansac(
-            pts3d, kpts, intr.K, dist, rvec=rvec0, tvec=tvec0, useExtrinsicGuess=use_guess,
+            pts3d[sub], kpts[sub], intr.K, dist, rvec=rvec0, tvec=tvec0, useExtrinsicGuess=use_guess,
             iterationsCount=cfg.iterations, reprojectionError=cfg.reproj_px, confidence=cfg.confidence,
             flags=cv2.SOLVEPNP_ITERATIVE if use_guess else cv2.SOLVEPNP_SQPNP,
         )
@@ -76,8 +80,13 @@ def solve_pnp(
         return PnPResult(False, inliers=np.zeros(n, bool), reason=f"solvePnPRansac failed: {str(e).strip().splitlines()[-1]}")
     if not ok or idx is None or len(idx) < cfg.min_inliers:
         return PnPResult(False, inliers=np.zeros(n, bool), reason="too few PnP inliers")
-    inl = np.zeros(n, bool)
-    inl[idx.reshape(-1)] = True
+    if len(sub) < n:
+        inl = reprojection_errors(cv2.Rodrigues(rvec)[0], tvec.reshape(3), pts3d, kpts, intr) < cfg.reproj_px
+    else:
+        inl = np.zeros(n, bool)
+        inl[idx.reshape(-1)] = True
+    if inl.sum() < cfg.min_inliers:
+        return PnPResult(False, inliers=np.zeros(n, bool), reason="too few PnP inliers")
     if cfg.refine:
         try:
             rvec, tvec = cv2.solvePnPRefineLM(pts3d[inl], kpts[inl], intr.K, dist, rvec, tvec)

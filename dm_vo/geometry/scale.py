@@ -11,6 +11,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 
+_DV, _DU = (a.reshape(1, 9) for a in np.meshgrid((-1, 0, 1), (-1, 0, 1), indexing="ij"))
+
+
 def depth_at(depth: np.ndarray, kpts: np.ndarray, image_size: tuple[int, int], max_rel_jump: float = 0.05) -> np.ndarray:
     """Depth (metres) at pixel keypoints of an image of ``image_size`` = (width, height); 0 where unknown.
 
@@ -27,7 +30,7 @@ def depth_at(depth: np.ndarray, kpts: np.ndarray, image_size: tuple[int, int], m
     if not inside.any():
         return z
     ui, vi = u[inside], v[inside]
-    patch = np.stack([depth[vi + dv, ui + du] for dv in (-1, 0, 1) for du in (-1, 0, 1)], axis=1).astype(np.float64)
+    patch = depth[vi[:, None] + _DV, ui[:, None] + _DU].astype(np.float64)  # [N,9] 3x3 neighbourhoods
     centre = patch[:, 4]
     ok = np.all(patch > 0, axis=1) & np.all(np.isfinite(patch), axis=1)
     spread = patch.max(axis=1) - patch.min(axis=1)

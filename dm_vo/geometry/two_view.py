@@ -147,6 +147,8 @@ def _find_essential(x0: np.ndarray, x1: np.ndarray, thr: float, cfg: TwoViewConf
             continue
         if E is None or mask is None or E.shape[0] < 3 or not np.all(np.isfinite(E)):
             continue
+        if E.shape[0] == 3:
+            return E, np.abs(sampson_errors(E, x0, x1)) < thr
         # RANSAC may return several stacked solutions; keep the one with most inliers.
         best, best_n = None, -1
         for i in range(E.shape[0] // 3):
@@ -170,16 +172,19 @@ def _recover_pose(E: np.ndarray, x0: np.ndarray, x1: np.ndarray, mask: np.ndarra
     idx = np.flatnonzero(mask)
     if len(idx) == 0:
         return None
+    # The four decompositions are told apart on an evenly spaced subset (the vote is rarely close), then the
+    # winner's cheirality mask is computed on every inlier.
+    sub = idx if len(idx) <= 200 else idx[np.linspace(0, len(idx) - 1, 200).astype(int)]
     best, best_n = None, 0
     for R in (R1, R2):
         for tt in (t, -t):
-            front = _cheirality(R, tt, x0[idx], x1[idx])
-            n = int(front.sum())
+            n = int(_cheirality(R, tt, x0[sub], x1[sub]).sum())
             if n > best_n:
-                best, best_n = (R, tt, front), n
+                best, best_n = (R, tt), n
     if best is None:
         return None
-    R, tt, front = best
+    R, tt = best
+    front = _cheirality(R, tt, x0[idx], x1[idx])
     m = np.zeros(len(x0), bool)
     m[idx[front]] = True
     return R, tt / np.linalg.norm(tt), m
@@ -203,6 +208,15 @@ def _sampson_h(E: np.ndarray, h0: np.ndarray, h1: np.ndarray) -> np.ndarray:
     Etx1 = h1 @ E
     num = np.einsum("ij,ij->i", h1, Ex0)
     den = Ex0[:, 0] ** 2 + Ex0[:, 1] ** 2 + Etx1[:, 0] ** 2 + Etx1[:, 1] ** 2
+    return num / np.sqrt(np.maximum(den, 1e-30))
+
+
+def _sampson_batch(Es: np.ndarray, h0: np.ndarray, h1: np.ndarray) -> np.ndarray:
+    """Sampson distances [K,N] of N homogeneous correspondences under K essential matrices [K,3,3]."""
+    Ex0 = h0 @ Es.transpose(0, 2, 1)  # [K,N,3]
+    Etx1 = h1 @ Es
+    num = np.sum(Ex0 * h1, axis=2)
+    den = Ex0[..., 0] ** 2 + Ex0[..., 1] ** 2 + Etx1[..., 0] ** 2 + Etx1[..., 1] ** 2
     return num / np.sqrt(np.maximum(den, 1e-30))
 
 
@@ -235,11 +249,17 @@ def refine_pose_weighted(
 
     r = resid(R, t)
     cost = _huber_cost(np.abs(r), huber_px)
+    # Forward-difference Jacobian, all 5 perturbations in one batched Sampson evaluation.
+    dRs = [cv2.Rodrigues(eps * eye5[k, :3].reshape(3, 1))[0] for k in range(3)]
     for _ in range(max_iters):
         B = _tangent_basis(t)
-        J = np.empty((len(r), 5))
-        for k in range(5):
-            J[:, k] = (resid(*step(R, t, B, eps * eye5[k])) - r) / eps
+        Es = np.empty((5, 3, 3))
+        for k in range(3):
+            Es[k] = _skew(t) @ (dRs[k] @ R)
+        for k in range(2):
+            tn = t + eps * B[:, k]
+            Es[3 + k] = _skew(tn / np.linalg.norm(tn)) @ R
+        J = ((sw * _sampson_batch(Es, h0, h1)) - r).T / eps  # [N,5]
         a = np.abs(r)
         wh = np.where(a <= huber_px, 1.0, huber_px / np.maximum(a, 1e-12))
         A = J.T @ (wh[:, None] * J)
@@ -284,9 +304,18 @@ def estimate_relative_pose(
     intr0: Intrinsics,
     intr1: Intrinsics,
     config: TwoViewConfig | None = None,
+    refine: bool | None = None,
+    select_model: bool = True,
 ) -> TwoViewResult:
-    """Relative pose of camera 1 w.r.t. camera 0 from pixel matches, weighted by match confidence."""
+    """Relative pose of camera 1 w.r.t. camera 0 from pixel matches, weighted by match confidence.
+
+    ``refine`` overrides ``config.refine``: VO skips the weighted refinement on plain tracking frames (their
+    metric pose comes from PnP) and refines only the relative poses that become keyframe edges.
+    ``select_model=False`` skips the homography / GRIC comparison (no planar model, rotation only from the
+    parallax test): for depth runs' tracking frames, whose pose PnP fixes anyway.
+    """
     cfg = config or TwoViewConfig()
+    do_refine = cfg.refine if refine is None else bool(refine)
     n = len(kpts0)
     empty = np.zeros(n, bool)
     if n < max(cfg.min_matches, 6):
@@ -326,7 +355,7 @@ def estimate_relative_pose(
         why = "essential matrix estimation failed" if found is None else "too few cheirality-consistent inliers"
         return TwoViewResult(False, inliers=empty, reason=why)
     R, t, inl = rec
-    if cfg.refine and inl.sum() >= 8:
+    if do_refine and inl.sum() >= 8:
         relaxed = np.abs(sampson_errors(essential_from_pose(R, t), x0, x1)) < 2 * thr
         # Matches are sorted by confidence: the most confident ones carry the refinement (bounded cost).
         relaxed[np.flatnonzero(relaxed)[cfg.refine_max_points:]] = False
@@ -337,8 +366,8 @@ def estimate_relative_pose(
     E = essential_from_pose(R, t)
     e_err = np.abs(sampson_errors(E, x0, x1))
     # GRIC on the essential inliers: is a homography (rotation or plane) the better explanation?
-    H = _homography(x0[inl], x1[inl], thr, iters=300)
-    gric_e = gric(e_err[inl], sigma, d=3, k=5)
+    H = _homography(x0[inl], x1[inl], thr, iters=300) if select_model else None
+    gric_e = gric(e_err[inl], sigma, d=3, k=5) if select_model else float("nan")
     gric_h = gric(homography_errors(H, x0[inl], x1[inl]), sigma, d=2, k=8) if H is not None else float("inf")
     rms = float(np.sqrt(np.mean(e_err[inl] ** 2)) * focal)
     par = float(np.median(compensated_parallax_deg(R, x0[inl], x1[inl])))
