@@ -2,8 +2,9 @@
 
 Outputs (``dm-vo run``): ``trajectory.tum`` (every tracked frame, camera-to-world), ``keyframes.tum``,
 ``map.db`` (keyframes with optimised poses, images, depth or triangulated points, global descriptors),
-``recording.rrd`` (rerun) and ``summary.json`` (counts, fps, time breakdown, ATE when ground truth is known:
-SE(3)-aligned for metric depth runs, Sim(3) for monocular ones). A failure leaves no directory behind.
+``recording.rrd`` (rerun), ``trajectory.png`` (top and side views, ground truth when known) and
+``summary.json`` (counts, fps, time breakdown, ATE when ground truth is known: SE(3)-aligned for metric depth
+runs, Sim(3) for monocular ones). A failure leaves no directory behind.
 
 Configuration: ``VOConfig`` holds the defaults; ``load_vo_config`` merges a YAML file (``configs/vo.yaml``
 documents every key) over them and rejects unknown keys.
@@ -23,6 +24,7 @@ import numpy as np
 import yaml
 
 from dm_vo.atomic import atomic_dir
+from dm_vo.viz.plots import plot_trajectories
 from dm_vo.errors import DmVoError
 from dm_vo.frontend import Frontend, FrontendConfig, FrameResult, VOTrajectory
 from dm_vo.geometry.pnp import PnPConfig
@@ -273,14 +275,19 @@ def run_sequence(
             write_tum(tmp / "trajectory.tum", Trajectory(traj.timestamps, traj.poses))
             write_tum(tmp / "keyframes.tum", Trajectory(traj.kf_timestamps, traj.kf_poses))
             ate = _ate(traj, bool(frontend.mono))
+            gt_vo = None
+            if ate is not None:
+                A = ate["_alignment_matrix"]
+                gts = np.stack([g[:3, 3] for g in traj.gt_poses if g is not None])
+                sR = A[:3, :3]
+                gt_vo = (gts - A[:3, 3]) @ np.linalg.inv(sR).T  # ground truth mapped into the VO frame
             if rec is not None:
-                gt_vo = None
-                if ate is not None:
-                    A = ate["_alignment_matrix"]
-                    gts = np.stack([g[:3, 3] for g in traj.gt_poses if g is not None])
-                    sR = A[:3, :3]
-                    gt_vo = (gts - A[:3, 3]) @ np.linalg.inv(sR).T  # ground truth mapped into the VO frame
                 rec.log_final(traj.poses[:, :3, 3], traj.kf_poses[:, :3, 3], gt_vo)
+            # The VO frame is the first camera's (OpenCV: y down), so the top view is x-z.
+            title = f"{Path(where).name}: {len(traj.poses)} tracked frames"
+            if ate is not None:
+                title += f", ATE {ate['alignment']} {ate['rmse'] * 100:.2f} cm"
+            plot_trajectories(tmp / "trajectory.png", gt_vo, traj.poses[:, :3, 3], title=title, up_axis=1)
             if ate is not None:
                 ate.pop("_alignment_matrix")
             summary = _summary(frontend, traj, n, elapsed, t_decode, matcher, where, ate, cfg)

@@ -6,6 +6,7 @@ import dataclasses
 import json
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 import yaml
@@ -25,7 +26,9 @@ def frames():
 def test_outputs_rgbd(frames, tmp_path):
     out = tmp_path / "run"
     s = run_sequence(frames, out, progress=False)
-    assert sorted(p.name for p in out.iterdir()) == ["keyframes.tum", "map.db", "recording.rrd", "summary.json", "trajectory.tum"]
+    assert sorted(p.name for p in out.iterdir()) == [
+        "keyframes.tum", "map.db", "recording.rrd", "summary.json", "trajectory.png", "trajectory.tum"
+    ]
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary leftovers
     traj = read_tum(out / "trajectory.tum")
     kfs = read_tum(out / "keyframes.tum")
@@ -42,6 +45,8 @@ def test_outputs_rgbd(frames, tmp_path):
         # Map poses are the optimised keyframe poses written to keyframes.tum.
         assert np.allclose(kf.pose[:3, 3], kfs.poses[-1][:3, 3], atol=1e-6)
     assert (out / "recording.rrd").stat().st_size > 1000
+    png = cv2.imread(str(out / "trajectory.png"))
+    assert png is not None and png.shape[0] > 200 and png.shape[1] > 400
 
 
 def test_outputs_monocular_store_points(frames, tmp_path):
