@@ -1,13 +1,15 @@
 # dm-vo run: visual odometry configuration. Every key is optional; missing keys keep the defaults of
 # dm_vo.vo_runner.VOConfig (this file lists them all). Use with: dm-vo run SOURCE --config my_vo.yaml
 #
-# matcher: sift until trained DeepMatcher weights ship (then deepmatcher); matcher_options go to the matcher.
+# matcher: sift until trained DeepMatcher weights ship (then deepmatcher); matcher_options go to the matcher
+#   (VO defaults for sift: contrast_threshold 0.01, see dm_vo.vo_runner.VO_MATCHER_DEFAULTS).
 # frontend: keyframe policy (kf_*), tracking loss (min_track_inliers, max_lost_frames, blank_std, blur_ratio),
 #   depth use, monocular initialisation and triangulation.
 # two_view: essential matrix (method prosac|magsac|ransac on confidence-sorted matches, threshold in pixels,
 #   confidence-weighted refinement, rotation/planar degeneracy thresholds).
 # pnp: PnP RANSAC + LM against the keyframe's depth or triangulated points.
-# graph: GTSAM pose graph (robust kernels huber|cauchy|none, iSAM2 extra updates, final batch, sigma floors).
+# graph: GTSAM pose graph (robust kernels huber|cauchy|none, iSAM2 extra updates, final batch, sigma floors,
+#   loop chi2 consistency check of the final batch).
 # rerun: recording.rrd content. map: map.db content. loop_closure: optional loop detector (dm_vo.reloc).
 matcher: sift
 matcher_options: {}
@@ -72,6 +74,8 @@ graph:
   max_sigma_trans: 1.0
   weak_link_sigma_rot: 1.0
   weak_link_sigma_trans: 10.0
+  loop_max_chi2: 22.46
+  loop_check_rounds: 3
 rerun:
   enabled: true
   image_every: 1

@@ -35,6 +35,8 @@ class GraphConfig:
     max_sigma_trans: float = 1.0
     weak_link_sigma_rot: float = 1.0  # joins a re-initialised segment to the last keyframe (almost no information)
     weak_link_sigma_trans: float = 10.0
+    loop_max_chi2: float = 22.46  # loop factor (6-dof, Gaussian) chi2 at the optimum above this: rejected (p=0.999)
+    loop_check_rounds: int = 3  # optimise, drop the worst inconsistent loop(s), repeat
 
 
 def _key(i: int) -> int:
@@ -77,8 +79,8 @@ class PoseGraph:
         params.setFactorization("QR")
         self._isam = gtsam.ISAM2(params)
         self._all = gtsam.NonlinearFactorGraph()  # every factor with its robust kernel
-        self._plain = gtsam.NonlinearFactorGraph()  # the same factors with Gaussian noise, for GNC
-        self._odometry_idx: list[int] = []  # factors GNC treats as known inliers (prior, odometry)
+        self._plain = gtsam.NonlinearFactorGraph()  # the same factors with Gaussian noise (loop chi2 check)
+        self._odometry_idx: list[int] = []  # prior and odometry factors (never rejected)
         self._new_factors = gtsam.NonlinearFactorGraph()
         self._new_values = gtsam.Values()
         self._estimate = gtsam.Values()
@@ -86,6 +88,7 @@ class PoseGraph:
         self._key_set: set[int] = set()
         self._has_prior = False
         self.num_loops = 0
+        self.rejected_loops = 0  # loops the final consistency check dropped
 
     def __contains__(self, kf_id: int) -> bool:
         return int(kf_id) in self._key_set
@@ -164,21 +167,60 @@ class PoseGraph:
     def optimize(self) -> dict[int, np.ndarray]:
         """Final batch optimisation over all factors from the iSAM2 estimate; returns every pose.
 
-        Without loop closures this is Levenberg-Marquardt on the robust graph. With loop closures it is
-        graduated non-convexity (GNC, truncated least squares) with odometry as known inliers: a robust kernel
-        alone would also reject a correct loop once drift is many sigmas large, GNC decides per loop.
+        Levenberg-Marquardt with robust (Huber) odometry. With loop closures: solve odometry only, then check the
+        loops on a Gaussian graph (robust odometry would let one edge absorb a wrong loop; odometry edges that
+        are already inconsistent at the odometry optimum keep Huber). A loop whose chi2 exceeds ``loop_max_chi2``
+        is dropped, worst first, at most ``loop_check_rounds`` times (then none is kept). The accepted loops enter
+        the final solve as Gaussian factors (a robust kernel gives up a correct loop once drift is many sigmas).
+        With no accepted loop the result is exactly the odometry-only one, so a wrong loop cannot bend the
+        trajectory. (GNC on the all-Gaussian graph, used before, let one bad odometry edge pull the whole graph
+        and then rejected the correct loops.)
         """
         self.update()
         if not (self.config.final_batch and self._keys):
             return self.poses()
         lm = gtsam.LevenbergMarquardtParams()
         lm.setMaxIterations(self.config.batch_max_iters)
-        if self.num_loops:
-            params = gtsam.GncLMParams(lm)
-            params.setKnownInliers(self._odometry_idx)
-            self._estimate = gtsam.GncLMOptimizer(self._plain, self._estimate, params).optimize()
-        else:
-            self._estimate = gtsam.LevenbergMarquardtOptimizer(self._all, self._estimate, lm).optimize()
+        start = self._estimate
+        loops = [i for i in range(self._all.size()) if i not in set(self._odometry_idx)]
+        odometry = gtsam.NonlinearFactorGraph()
+        for i in self._odometry_idx:
+            odometry.push_back(self._all.at(i))
+        # Start from the odometry-only optimum: the iSAM2 estimate may already be bent by a wrong loop.
+        odo_est = gtsam.LevenbergMarquardtOptimizer(odometry, start, lm).optimize()
+        # Consistency check on a Gaussian graph (with robust odometry one edge would absorb a wrong loop), except
+        # for odometry edges already inconsistent with the odometry-only optimum: they keep their robust kernel.
+        plain_odometry = gtsam.NonlinearFactorGraph()
+        for i in self._odometry_idx:
+            bad = 2.0 * self._plain.at(i).error(odo_est) > self.config.loop_max_chi2
+            plain_odometry.push_back(self._all.at(i) if bad else self._plain.at(i))
+        self.rejected_loops = 0
+        rounds = 0
+        while loops:
+            graph = gtsam.NonlinearFactorGraph(plain_odometry)
+            for i in loops:
+                graph.push_back(self._plain.at(i))
+            est = gtsam.LevenbergMarquardtOptimizer(graph, odo_est, lm).optimize()
+            chi2 = np.array([2.0 * self._plain.at(i).error(est) for i in loops])
+            worst = int(np.argmax(chi2))
+            if chi2[worst] <= self.config.loop_max_chi2:
+                break
+            if rounds >= self.config.loop_check_rounds:
+                self.rejected_loops += len(loops)  # still inconsistent after every round: keep none
+                loops = []
+                break
+            loops.pop(worst)
+            self.rejected_loops += 1
+            rounds += 1
+        est = odo_est
+        if loops:
+            # Final: robust odometry (a bad odometry edge stays down-weighted) plus the accepted loops, Gaussian
+            # (a robust kernel would give up a correct loop once drift is many sigmas large).
+            graph = gtsam.NonlinearFactorGraph(odometry)
+            for i in loops:
+                graph.push_back(self._plain.at(i))
+            est = gtsam.LevenbergMarquardtOptimizer(graph, odo_est, lm).optimize()
+        self._estimate = est
         return self.poses()
 
     def error(self) -> float:

@@ -52,6 +52,12 @@ class LoopClosureConfig:
     options: dict = field(default_factory=dict)  # dm_vo.reloc.loop_closure.LoopConfig fields
 
 
+# Matcher options VO applies unless the config sets them. SIFT's stock contrast threshold (0.04, tuned for
+# photographs) leaves under 10 keypoints on low-contrast or motion-blurred frames, and tracking is then lost
+# even with metric depth; 0.01 keeps a few hundred.
+VO_MATCHER_DEFAULTS: dict[str, dict] = {"sift": {"contrast_threshold": 0.01}}
+
+
 @dataclass
 class VOConfig:
     matcher: str = "sift"  # becomes "deepmatcher" once trained weights ship
@@ -182,7 +188,8 @@ def run_sequence(
     else:
         cfg = load_vo_config(config)
     if matcher is None or isinstance(matcher, str):
-        matcher = create_matcher(matcher or cfg.matcher, **cfg.matcher_options)
+        name = matcher or cfg.matcher
+        matcher = create_matcher(name, **{**VO_MATCHER_DEFAULTS.get(name, {}), **cfg.matcher_options})
     where = str(getattr(source, "path", "") or "frames")
     if loop_detector is None and cfg.loop_closure.enabled:
         from dm_vo.reloc.loop_closure import LoopConfig, LoopDetector
@@ -324,5 +331,6 @@ def _summary(frontend: Frontend, traj: VOTrajectory, n: int, elapsed: float, t_d
         "fps": n / elapsed if elapsed > 0 else None,
         "seconds": {k: round(v, 4) for k, v in tm.items()},
         "ate": ate,
-        "graph": {"nodes": len(traj.kf_ids), "robust": cfg.graph.robust, "loop_kernel": cfg.graph.loop_robust},
+        "graph": {"nodes": len(traj.kf_ids), "robust": cfg.graph.robust, "loop_kernel": cfg.graph.loop_robust,
+                  "rejected_loops": int(getattr(frontend.graph, "rejected_loops", 0))},
     }

@@ -13,7 +13,6 @@ Training checkpoints (with optimiser state etc.) hold the same dict under the ke
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +21,7 @@ from torch import nn
 
 from matcher.config import MatcherConfig
 from matcher.errors import MatcherError
+from matcher.fileio import write_atomic
 
 FORMAT = "dm-vo-deepmatcher"
 FORMAT_VERSION = 1
@@ -48,17 +48,8 @@ def checkpoint_dict(model: nn.Module, meta: dict | None = None, half: bool = Tru
 
 def save_checkpoint(path: str | os.PathLike, model: nn.Module, meta: dict | None = None, half: bool = True) -> Path:
     """Write ``model``'s checkpoint to ``path`` atomically (temporary file in the same folder, then rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        torch.save(checkpoint_dict(model, meta, half), tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    ckpt = checkpoint_dict(model, meta, half)
+    return write_atomic(path, lambda tmp: torch.save(ckpt, tmp))
 
 
 def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:

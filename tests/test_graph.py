@@ -102,3 +102,16 @@ def test_sigmas_from_inliers_and_kernels():
     g.update()
     with pytest.raises(ValueError):
         g.add_between(0, 1, np.eye(4), 0.01, 0.01, robust="tukey-ish")
+
+
+def test_wrong_loop_alone_leaves_the_odometry_solution():
+    gt = circle()
+    ref = odometry_graph(gt)
+    ref_poses = ref.optimize()
+    g = odometry_graph(gt)
+    g.add_loop(LoopConstraint(0, 7, make_pose(np.eye(3), [3.0, -2.0, 1.0]), 0.01, 0.01))
+    g.update()
+    poses = g.optimize()
+    assert g.rejected_loops == 1
+    assert max(np.abs(poses[i] - ref_poses[i]).max() for i in range(N)) < 1e-6
+

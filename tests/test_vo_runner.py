@@ -121,3 +121,26 @@ def test_config_file_matches_defaults_and_rejects_unknown_keys(tmp_path):
         load_vo_config(None, {"two_view": {"threshold_px": "big"}})
     with pytest.raises(DmVoError, match="no such config"):
         load_vo_config(tmp_path / "missing.yaml")
+
+
+def _ate_on_off(frames, tmp_path) -> tuple[dict, dict]:
+    out = {}
+    for on in (False, True):
+        cfg = {"loop_closure": {"enabled": on}, "rerun": {"enabled": False}}
+        out[on] = run_sequence(frames, tmp_path / f"lc_{on}", config=cfg, progress=False)
+    return out[False], out[True]
+
+
+def test_loop_closure_lowers_ate_on_a_loop(tmp_path):
+    # Regression: loops used to be rejected by GNC on the Gaussian graph (or bend a weakly linked segment) and
+    # raise the ATE. 160x120, 120 frames at 10 fps ending where they started: drift the loop must remove.
+    frames = generate_sequence(120, size=(160, 120), seed=11, loop=True, textures="procedural", fps=10)
+    off, on = _ate_on_off(frames, tmp_path)
+    assert off["loop_closures"] == 0 and on["loop_closures"] >= 1
+    assert on["ate"]["rmse"] < 0.8 * off["ate"]["rmse"]
+
+
+def test_loop_closure_does_not_raise_ate_without_a_loop(tmp_path):
+    frames = generate_sequence(80, size=(160, 120), seed=11, loop=False, textures="procedural", fps=10)
+    off, on = _ate_on_off(frames, tmp_path)
+    assert on["ate"]["rmse"] <= 1.05 * off["ate"]["rmse"] + 1e-3

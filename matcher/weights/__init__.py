@@ -8,10 +8,10 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 from pathlib import Path
 
 from matcher.errors import MatcherError
+from matcher.fileio import write_atomic
 
 WEIGHTS_DIR = Path(__file__).resolve().parent
 MANIFEST = WEIGHTS_DIR / "manifest.json"
@@ -67,9 +67,5 @@ def register_weights(preset: str, file: str | os.PathLike, make_default: bool = 
     data[preset] = {"file": file.name, "sha256": sha256_file(file)}
     if make_default:
         data["default_preset"] = preset
-    fd, tmp = tempfile.mkstemp(prefix=".manifest.", suffix=".tmp", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        json.dump(data, f, indent=2, sort_keys=True)
-        f.write("\n")
-    os.replace(tmp, path)
+    write_atomic(path, lambda tmp: Path(tmp).write_text(json.dumps(data, indent=2, sort_keys=True) + "\n"))
     return data
