@@ -24,9 +24,9 @@ import numpy as np
 import yaml
 
 from dm_vo.atomic import atomic_dir
-from dm_vo.viz.plots import plot_trajectories
+from dm_vo.config_merge import merge_config
 from dm_vo.errors import DmVoError
-from dm_vo.frontend import Frontend, FrontendConfig, FrameResult, VOTrajectory
+from dm_vo.frontend import Frontend, FrontendConfig, VOTrajectory
 from dm_vo.geometry.pnp import PnPConfig
 from dm_vo.geometry.two_view import TwoViewConfig
 from dm_vo.graph import GraphConfig
@@ -35,6 +35,7 @@ from dm_vo.matchers import Matcher, create_matcher
 from dm_vo.trajectory_io import Trajectory, write_tum
 from dm_vo.transforms import invert_pose
 from dm_vo.types import Frame
+from dm_vo.viz.plots import plot_trajectories
 from dm_vo.viz.rerun_log import RerunConfig, RerunLogger
 
 REPO_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "vo.yaml"
@@ -70,32 +71,6 @@ class VOConfig:
     map: MapConfig = field(default_factory=MapConfig)
     loop_closure: LoopClosureConfig = field(default_factory=LoopClosureConfig)
     max_frames: int = 0  # 0 = all
-
-
-def merge_config(obj: Any, values: dict, where: str) -> Any:
-    """Dataclass ``obj`` updated from a (nested) mapping; unknown keys raise a one-line DmVoError."""
-    if not isinstance(values, dict):
-        raise DmVoError(f"{where}: expected a mapping, got {type(values).__name__}; fix the config file")
-    fields = {f.name: f for f in dataclasses.fields(obj)}
-    unknown = sorted(set(values) - set(fields))
-    if unknown:
-        raise DmVoError(f"{where}: unknown key(s) {', '.join(unknown)}; valid: {', '.join(sorted(fields))}")
-    updates = {}
-    for k, v in values.items():
-        cur = getattr(obj, k)
-        if dataclasses.is_dataclass(cur):
-            updates[k] = merge_config(cur, v or {}, f"{where}.{k}")
-        elif isinstance(cur, dict):
-            if not isinstance(v, dict):
-                raise DmVoError(f"{where}.{k}: expected a mapping; fix the config file")
-            updates[k] = dict(v)
-        else:
-            if isinstance(cur, bool) and not isinstance(v, bool):
-                raise DmVoError(f"{where}.{k}: expected true/false, got {v!r}; fix the config file")
-            if isinstance(cur, (int, float)) and not isinstance(cur, bool) and not isinstance(v, (int, float)):
-                raise DmVoError(f"{where}.{k}: expected a number, got {v!r}; fix the config file")
-            updates[k] = float(v) if isinstance(cur, float) else v
-    return dataclasses.replace(obj, **updates)
 
 
 def load_vo_config(path: str | os.PathLike | None = None, overrides: dict | None = None) -> VOConfig:

@@ -8,7 +8,6 @@ pixel (monocular maps). The query pose then follows from ``cv2.solvePnPRansac`` 
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -18,6 +17,7 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
+from dm_vo.config_merge import merge_config
 from dm_vo.errors import DmVoError
 from dm_vo.geometry.pnp import PnPConfig, solve_pnp
 from dm_vo.matchers.base import Matcher
@@ -50,12 +50,7 @@ class LocalizerConfig:
 
     @classmethod
     def from_mapping(cls, values: dict | None, where: str = "config") -> "LocalizerConfig":
-        values = dict(values or {})
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - names)
-        if unknown:
-            raise DmVoError(f"{where}: unknown relocalization option(s) {', '.join(unknown)}; valid: {', '.join(sorted(names))}")
-        return dataclasses.replace(cls(), **values)
+        return merge_config(cls(), dict(values or {}), where, "relocalization option")
 
 
 @dataclass

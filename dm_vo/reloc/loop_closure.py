@@ -9,14 +9,13 @@ keyframe's depth is used the other way round), and solves PnP. A verified pair b
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
 import cv2
 import numpy as np
 
-from dm_vo.errors import DmVoError
+from dm_vo.config_merge import merge_config
 from dm_vo.geometry.pnp import PnPConfig, solve_pnp
 from dm_vo.matchers.base import Matcher
 from dm_vo.reloc.descriptor import global_descriptor
@@ -46,12 +45,7 @@ class LoopConfig:
 
     @classmethod
     def from_mapping(cls, values: dict | None, where: str = "config") -> "LoopConfig":
-        values = dict(values or {})
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - names)
-        if unknown:
-            raise DmVoError(f"{where}: unknown loop-closure option(s) {', '.join(unknown)}; valid: {', '.join(sorted(names))}")
-        return dataclasses.replace(cls(), **values)
+        return merge_config(cls(), dict(values or {}), where, "loop-closure option")
 
 
 @dataclass
