@@ -144,16 +144,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--every", type=int, default=250, help="RSS checkpoint every N frames")
     args = p.parse_args(argv)
-    from dm_vo.vo_runner import load_vo_config, merge_config, run_sequence
+    from dm_vo.vo_runner import load_vo_config, run_sequence
 
-    cfg = load_vo_config(args.config)
     over: dict = {}
     if args.matcher:
         over["matcher"] = args.matcher
     if args.no_rerun:
         over["rerun"] = {"enabled": False}
-    if over:
-        cfg = merge_config(cfg, over, "command line")
+    cfg = load_vo_config(args.config, over, "command line")
     src = PlaneSource(args.frames, parse_size(args.size))
     src.every = max(1, args.every)
     import dm_vo.vo_runner as vo_runner

@@ -35,7 +35,6 @@ def _run(args: argparse.Namespace) -> int:
     from dm_vo.sources import open_source
     from dm_vo.vo_runner import load_vo_config, run_sequence
 
-    cfg = load_vo_config(args.config)
     overrides: dict = {}
     if args.matcher:
         overrides["matcher"] = args.matcher
@@ -43,10 +42,7 @@ def _run(args: argparse.Namespace) -> int:
         overrides["max_frames"] = args.max_frames
     if args.no_depth:
         overrides["frontend"] = {"use_depth": False}
-    if overrides:
-        from dm_vo.vo_runner import merge_config
-
-        cfg = merge_config(cfg, overrides, "command line")
+    cfg = load_vo_config(args.config, overrides, "command line")
     source = open_source(args.source, topic=args.topic, depth_topic=args.depth_topic, intrinsics=args.intrinsics)
     out = Path(args.out) if args.out else default_out_dir(args.source)
     summary = run_sequence(source, out, config=cfg, rerun=args.rerun, progress=not args.no_progress)

@@ -73,8 +73,11 @@ class VOConfig:
     max_frames: int = 0  # 0 = all
 
 
-def load_vo_config(path: str | os.PathLike | None = None, overrides: dict | None = None) -> VOConfig:
-    """Defaults, then the YAML file ``path`` (if given), then ``overrides`` (a nested mapping)."""
+def load_vo_config(
+    path: str | os.PathLike | None = None, overrides: dict | None = None, overrides_from: str = "overrides"
+) -> VOConfig:
+    """Defaults, then the YAML file ``path`` (if given), then ``overrides`` (a nested mapping; ``overrides_from``
+    names where they came from in error messages)."""
     cfg = VOConfig()
     if path is not None:
         p = Path(path)
@@ -87,7 +90,7 @@ def load_vo_config(path: str | os.PathLike | None = None, overrides: dict | None
             raise DmVoError(f"{p}: invalid YAML{'' if line is None else f' near line {line + 1}'}; fix the syntax") from None
         cfg = merge_config(cfg, data, str(p))
     if overrides:
-        cfg = merge_config(cfg, overrides, "overrides")
+        cfg = merge_config(cfg, overrides, overrides_from)
     return cfg
 
 

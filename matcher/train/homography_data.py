@@ -130,6 +130,20 @@ def to_tensor(img: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(img).float().div_(255.0)[None]
 
 
+def warp_sample(img0: np.ndarray, img1: np.ndarray, w01: np.ndarray, v01: np.ndarray, w10: np.ndarray,
+                v10: np.ndarray, source: str) -> dict:
+    """The training sample every pair source yields: both images and the token-centre warps A→B and B→A."""
+    return {
+        "image0": to_tensor(img0),
+        "image1": to_tensor(img1),
+        "w01": torch.from_numpy(w01).float(),
+        "valid01": torch.from_numpy(v01),
+        "w10": torch.from_numpy(w10).float(),
+        "valid10": torch.from_numpy(v10),
+        "source": source,
+    }
+
+
 class HomographyPairs:
     """Indexable source of homography training pairs; ``sample(index)`` is deterministic in (seed, index)."""
 
@@ -177,12 +191,4 @@ def pair_sample(img0: np.ndarray, img1: np.ndarray, H: np.ndarray, source: str =
     c1 = token_centers_np((hw1[0] // 8, hw1[1] // 8))
     w01, v01 = warp_homography(c0, H, hw1)
     w10, v10 = warp_homography(c1, np.linalg.inv(H), hw0)
-    return {
-        "image0": to_tensor(img0),
-        "image1": to_tensor(img1),
-        "w01": torch.from_numpy(w01).float(),
-        "valid01": torch.from_numpy(v01),
-        "w10": torch.from_numpy(w10).float(),
-        "valid10": torch.from_numpy(v10),
-        "source": source,
-    }
+    return warp_sample(img0, img1, w01, v01, w10, v10, source)

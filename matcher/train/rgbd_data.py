@@ -21,7 +21,7 @@ import torch
 
 from matcher.errors import MatcherError
 from matcher.train.augment import PhotometricConfig, photometric
-from matcher.train.homography_data import to_tensor
+from matcher.train.homography_data import warp_sample
 from matcher.train.supervision import token_centers_np, warp_depth
 
 
@@ -248,13 +248,7 @@ def rgbd_sample(rec: PairRecord, hw: tuple[int, int], cfg: RGBDConfig, rng: np.r
     w01, v01 = warp_depth(c, d0, K0, K1, T, hw, d1, cfg.depth_check)
     w10, v10 = warp_depth(c, d1, K1, K0, np.linalg.inv(T), hw, d0, cfg.depth_check)
     return {
-        "image0": to_tensor(img0),
-        "image1": to_tensor(img1),
-        "w01": torch.from_numpy(w01).float(),
-        "valid01": torch.from_numpy(v01),
-        "w10": torch.from_numpy(w10).float(),
-        "valid10": torch.from_numpy(v10),
-        "source": source,
+        **warp_sample(img0, img1, w01, v01, w10, v10, source),
         "K0": torch.from_numpy(K0).float(),
         "K1": torch.from_numpy(K1).float(),
         "T_0to1": torch.from_numpy(T).float(),
