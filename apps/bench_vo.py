@@ -1,11 +1,13 @@
-"""VO loop benchmark: per-frame time breakdown (decode, matcher, geometry, graph, other) and peak RSS vs length.
+"""VO loop benchmark: per-frame time breakdown (decode, matcher, geometry, graph, rerun, map, other) and RSS vs length.
 
-Runs the real ``run_sequence`` (map.db, recording, trajectory) on a cheap synthetic RGB-D source: a textured
-plane seen by a camera moving on a closed loop, rendered by one ``warpPerspective`` per frame, so decode
-cost is small and the sequence can be arbitrarily long. Current and peak RSS and the keyframe count are
-sampled as frames are pulled; the report gives the RSS slope in MB per 1000 frames (least squares over the
-checkpoints after the first quarter, i.e. after warm-up) and, since the keyframe graph and map grow with the
-keyframes by design, also in MB per 100 keyframes.
+Runs the real ``run_sequence`` (map.db, recording, trajectory, the matcher and options ``dm-vo run`` uses) on a
+cheap synthetic RGB-D source: a textured plane seen by a camera moving on a closed loop, rendered by one
+``warpPerspective`` per frame, so decode cost is small and the sequence can be arbitrarily long. Current and
+peak RSS and the keyframe count are sampled as frames are pulled; the report gives the RSS slope in MB per 1000
+frames (least squares over the checkpoints after the first quarter, i.e. after warm-up) and, since the keyframe
+graph and map grow with the keyframes by design, also in MB per 100 keyframes, plus the bytes the per-frame
+trajectory takes. By default the run is made twice, with and without the recording, each in a fresh process so
+the peak RSS of one does not hide the other's.
 
     python -m apps.cli bench vo --frames 3000 --size 320x240 --json bench_vo.json
 """
@@ -16,6 +18,7 @@ import argparse
 import json
 import os
 import resource
+import subprocess
 import sys
 import tempfile
 import time
@@ -132,82 +135,206 @@ def parse_size(text: str) -> tuple[int, int]:
     return w, h
 
 
+PARTS = ["decode", "matcher", "geometry", "graph", "rerun", "map", "other"]
+
+
+def _timed(cls: type, methods: tuple[str, ...], acc: dict, key: str) -> type:
+    """Subclass of ``cls`` whose ``methods`` (and constructor) add their wall time to ``acc[key]``."""
+
+    def wrap(name: str):
+        orig = getattr(cls, name)
+
+        def timed(self, *a, **kw):
+            t = time.perf_counter()
+            try:
+                return orig(self, *a, **kw)
+            finally:
+                acc[key] += time.perf_counter() - t
+
+        timed.__name__ = name
+        return timed
+
+    return type(f"Timed{cls.__name__}", (cls,), {m: wrap(m) for m in ("__init__", *methods) if hasattr(cls, m)})
+
+
+def trajectory_bytes(records: list) -> int:
+    """Bytes held by the frontend's per-frame trajectory records (tuples of scalars and 4x4 arrays)."""
+    seen: set[int] = set()
+    total = sys.getsizeof(records)
+    for r in records:
+        for o in (r, *r) if isinstance(r, tuple) else (r,):
+            if id(o) not in seen:
+                seen.add(id(o))
+                total += sys.getsizeof(o)
+    return total
+
+
+def effective_matcher_options(cfg) -> dict:
+    """The options run_sequence gives the matcher: VO's defaults for it, then the config's."""
+    from dm_vo.vo_runner import VO_MATCHER_DEFAULTS
+
+    return {**VO_MATCHER_DEFAULTS.get(cfg.matcher, {}), **cfg.matcher_options}
+
+
+def run_once(frames: int, size: tuple[int, int], cfg, progress: bool = True, every: int = 250, out: str | None = None) -> dict:
+    """One instrumented ``run_sequence`` over the plane source; the measurements as a dict."""
+    import dm_vo.vo_runner as vo_runner
+
+    src = PlaneSource(frames, size)
+    src.every = max(1, every)
+    created: list = []
+    acc = {"rerun": 0.0, "map": 0.0}
+    orig = (vo_runner.Frontend, vo_runner.RerunLogger, vo_runner.MapWriter)
+
+    class _CountingFrontend(orig[0]):
+        def __init__(self, *a, **kw):
+            super().__init__(*a, **kw)
+            created.append(self)
+
+    src.keyframe_count = lambda: len(created[-1].graph) if created else 0
+    vo_runner.Frontend = _CountingFrontend
+    vo_runner.RerunLogger = _timed(orig[1], ("log_frame", "log_keyframe", "log_final", "close"), acc, "rerun")
+    vo_runner.MapWriter = _timed(orig[2], ("add_keyframe", "add_points", "update_pose", "set_meta", "read_keyframe",
+                                           "close", "__exit__"), acc, "map")
+    with tempfile.TemporaryDirectory() as tmp:
+        out_dir = Path(out) if out else Path(tmp) / "run"
+        rss0 = peak_rss_mb()
+        t0 = time.perf_counter()
+        try:
+            s = vo_runner.run_sequence(src, out_dir, config=cfg, progress=progress)
+        finally:
+            vo_runner.Frontend, vo_runner.RerunLogger, vo_runner.MapWriter = orig
+        wall = time.perf_counter() - t0
+        rrd = out_dir / "recording.rrd"
+        rrd_mb = rrd.stat().st_size / 2**20 if rrd.is_file() else None
+    fe = created[-1]
+    sec = dict(s["seconds"])
+    n = s["frames"]
+    loop = sec["total"]
+    sec["rerun"], sec["map"] = acc["rerun"], acc["map"]
+    # run_sequence's "other" holds the recording and the map; the rest (descriptors, checks, progress) stays "other".
+    sec["other"] = max(loop - sum(sec[k] for k in PARTS[:-1]), 0.0)
+    breakdown = {k: {"ms_per_frame": 1000 * sec[k] / n, "percent": 100 * sec[k] / loop} for k in PARTS}
+    records = getattr(fe, "_records", [])
+    tb = trajectory_bytes(records)
+    cps = src.checkpoints
+    matcher = fe.matcher
+    sift = getattr(matcher, "_sift", None)
+    return {
+        "frames": n, "size": f"{size[0]}x{size[1]}", "matcher": s["matcher"],
+        "matcher_options": effective_matcher_options(cfg),
+        "sift_contrast_threshold": None if sift is None else float(sift.getContrastThreshold()),
+        "tracked": s["tracked_frames"], "keyframes": s["keyframes"], "tracking_losses": s["tracking_losses"],
+        "fps": s["fps"], "wall_s": wall, "breakdown": breakdown,
+        "non_matcher_percent": 100 * (loop - sec["matcher"]) / loop,
+        "non_matcher_ms_per_frame": 1000 * (loop - sec["matcher"]) / n,
+        "peak_rss_mb": src.rss_samples, "max_rss_mb": peak_rss_mb(), "rss_before_mb": rss0, "rss_checkpoints": cps,
+        "rss_slope": {"current": rss_slopes(cps, "rss_mb"), "peak": rss_slopes(cps, "peak_rss_mb")},
+        "trajectory": {"records": len(records), "bytes": tb, "bytes_per_frame": tb / max(len(records), 1)},
+        "graph_factors": int(fe.graph._all.size()) if hasattr(fe.graph, "_all") else None,
+        "rerun": bool(cfg.rerun.enabled), "recording_mb": rrd_mb,
+        "ate_rmse_m": (s["ate"] or {}).get("rmse"),
+    }
+
+
+def print_run(r: dict) -> None:
+    print(f"VO loop over {r['frames']} frames ({r['size']}, matcher {r['matcher']} {r['matcher_options']}), recording "
+          f"{'on' if r['rerun'] else 'off'}: {r['fps']:.1f} fps, {r['keyframes']} keyframes, {r['tracking_losses']} "
+          f"tracking losses, ATE {r['ate_rmse_m']}")
+    for k in PARTS:
+        b = r["breakdown"][k]
+        print(f"  {k:9s} {b['ms_per_frame']:8.2f} ms/frame  {b['percent']:5.1f} %")
+    print(f"  everything but the matcher: {r['non_matcher_percent']:.1f} % of the loop "
+          f"({r['non_matcher_ms_per_frame']:.1f} ms/frame)")
+    tr = r["trajectory"]
+    print(f"  trajectory kept: {tr['records']} frames, {tr['bytes'] / 1e6:.2f} MB ({tr['bytes_per_frame']:.0f} B/frame); "
+          f"graph {r['graph_factors']} factors; recording {r['recording_mb'] if r['recording_mb'] is None else round(r['recording_mb'], 1)} MB")
+    print(f"  {'frame':>6s} {'keyframes':>9s} {'RSS MB':>8s} {'peak MB':>8s}")
+    for c in r["rss_checkpoints"]:
+        print(f"  {c['frame']:6d} {c['keyframes']:9d} {c['rss_mb']:8.1f} {c['peak_rss_mb']:8.1f}")
+    for name, sl in r["rss_slope"].items():
+        f, k = sl["mb_per_1000_frames"], sl["mb_per_100_keyframes"]
+        print(f"  {name} RSS slope from frame {sl['from_frame']}: "
+              f"{'n/a' if f is None else f'{f:+.1f}'} MB per 1000 frames, {'n/a' if k is None else f'{k:+.1f}'} MB per 100 keyframes")
+
+
+def _child(argv: list[str], mode: str) -> dict:
+    """Run one mode in a fresh interpreter (its own peak RSS) and read its JSON back."""
+    with tempfile.TemporaryDirectory() as tmp:
+        js = Path(tmp) / "r.json"
+        cmd = [sys.executable, "-m", "apps.bench_vo", *argv, "--rerun", mode, "--json", str(js), "--quiet"]
+        proc = subprocess.run(cmd, cwd=Path(__file__).resolve().parents[1])
+        if proc.returncode != 0 or not js.is_file():
+            raise DmVoError(f"bench vo: the '--rerun {mode}' run failed (exit {proc.returncode}); run it alone to see why")
+        return json.loads(js.read_text())["runs"][0]
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="dm-vo bench vo", description=__doc__.split("\n\n")[0])
     p.add_argument("--frames", type=int, default=3000)
     p.add_argument("--size", default="320x240")
     p.add_argument("--matcher", default=None, help="matcher (default: the VO config's)")
     p.add_argument("--config", default=None, help="VO config YAML")
-    p.add_argument("--no-rerun", action="store_true", help="skip the rerun recording")
+    p.add_argument("--rerun", choices=["both", "on", "off"], default="both",
+                   help="recording on, off, or both (two runs, each in its own process; default)")
+    p.add_argument("--no-rerun", action="store_true", help="same as --rerun off")
     p.add_argument("--out", default=None, help="keep the run outputs here (default: a temporary directory)")
     p.add_argument("--json", default=None, help="write the results as JSON")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--every", type=int, default=250, help="RSS checkpoint every N frames")
-    args = p.parse_args(argv)
-    from dm_vo.vo_runner import load_vo_config, run_sequence
+    p.add_argument("--quiet", action="store_true", help="no report on stdout (with --json)")
+    raw = list(sys.argv[1:] if argv is None else argv)
+    args = p.parse_args(raw)
+    from dm_vo.vo_runner import load_vo_config
 
-    over: dict = {}
-    if args.matcher:
-        over["matcher"] = args.matcher
-    if args.no_rerun:
-        over["rerun"] = {"enabled": False}
-    cfg = load_vo_config(args.config, over, "command line")
-    src = PlaneSource(args.frames, parse_size(args.size))
-    src.every = max(1, args.every)
-    import dm_vo.vo_runner as vo_runner
-
-    # Read the keyframe count at each checkpoint from the frontend run_sequence creates (no API change).
-    created: list = []
-
-    class _CountingFrontend(vo_runner.Frontend):
-        def __init__(self, *a, **kw):
-            super().__init__(*a, **kw)
-            created.append(self)
-
-    src.keyframe_count = lambda: len(created[-1].graph.keys) if created else 0
-    vo_runner.Frontend = _CountingFrontend
-    with tempfile.TemporaryDirectory() as tmp:
-        out = Path(args.out) if args.out else Path(tmp) / "run"
-        rss0 = peak_rss_mb()
-        t0 = time.perf_counter()
-        try:
-            s = run_sequence(src, out, config=cfg, progress=not args.no_progress)
-        finally:
-            vo_runner.Frontend = _CountingFrontend.__mro__[1]
-        wall = time.perf_counter() - t0
-    sec = s["seconds"]
-    n = s["frames"]
-    loop = sec["total"]
-    parts = ["decode", "matcher", "geometry", "graph", "other"]
-    breakdown = {k: {"ms_per_frame": 1000 * sec[k] / n, "percent": 100 * sec[k] / loop} for k in parts}
-    non_matcher = 100 * (loop - sec["matcher"]) / loop
-    rss = src.rss_samples
-    cps = src.checkpoints
-    slopes = {"current": rss_slopes(cps, "rss_mb"), "peak": rss_slopes(cps, "peak_rss_mb")}
-    result = {
-        "frames": n, "size": args.size, "matcher": s["matcher"], "tracked": s["tracked_frames"], "keyframes": s["keyframes"],
-        "tracking_losses": s["tracking_losses"], "fps": s["fps"], "wall_s": wall, "breakdown": breakdown,
-        "non_matcher_percent": non_matcher, "peak_rss_mb": rss, "rss_before_mb": rss0, "rss_checkpoints": cps,
-        "rss_slope": slopes, "rerun": bool(cfg.rerun.enabled),
-        "ate_rmse_m": (s["ate"] or {}).get("rmse"),
-    }
-    print(f"VO loop over {n} frames ({args.size}, matcher {s['matcher']}): {s['fps']:.1f} fps, "
-          f"{s['keyframes']} keyframes, {s['tracking_losses']} tracking losses, ATE {result['ate_rmse_m']}")
-    for k in parts:
-        print(f"  {k:9s} {breakdown[k]['ms_per_frame']:8.2f} ms/frame  {breakdown[k]['percent']:5.1f} %")
-    print(f"  everything but the matcher: {non_matcher:.1f} % of the loop")
-    print(f"  fps {s['fps']:.2f}; recording {'on' if cfg.rerun.enabled else 'off'}")
-    print(f"  {'frame':>6s} {'keyframes':>9s} {'RSS MB':>8s} {'peak MB':>8s}")
-    for c in cps:
-        print(f"  {c['frame']:6d} {c['keyframes']:9d} {c['rss_mb']:8.1f} {c['peak_rss_mb']:8.1f}")
-    for name, sl in slopes.items():
-        f, k = sl["mb_per_1000_frames"], sl["mb_per_100_keyframes"]
-        print(f"  {name} RSS slope from frame {sl['from_frame']}: "
-              f"{'n/a' if f is None else f'{f:+.1f}'} MB per 1000 frames, {'n/a' if k is None else f'{k:+.1f}'} MB per 100 keyframes")
+    mode = "off" if args.no_rerun else args.rerun
+    size = parse_size(args.size)
+    if args.frames < 1:
+        raise DmVoError(f"--frames {args.frames}: need at least 1 frame")
+    if mode == "both":
+        if args.out:
+            raise DmVoError("--out: keeps one run's outputs; combine it with --rerun on or --rerun off")
+        child_argv, skip = [], False
+        for a in raw:  # the parent's arguments minus the ones it sets itself
+            if skip:
+                skip = False
+            elif a in ("--json", "--rerun"):
+                skip = True
+            elif not a.startswith(("--json=", "--rerun=")) and a != "--no-rerun":
+                child_argv.append(a)
+        runs = [_child(child_argv, m) for m in ("on", "off")]
+    else:
+        over: dict = {}
+        if args.matcher:
+            over["matcher"] = args.matcher
+        over["rerun"] = {"enabled": mode == "on"}
+        cfg = load_vo_config(args.config, over, "command line")
+        runs = [run_once(args.frames, size, cfg, not args.no_progress, args.every, args.out)]
+    if not args.quiet:
+        for r in runs:
+            print_run(r)
+    result = {"runs": runs}
+    if len(runs) == 2:
+        on, off = runs
+        result["recording_rss_slope_mb_per_1000_frames"] = {
+            k: (None if on["rss_slope"][k]["mb_per_1000_frames"] is None or off["rss_slope"][k]["mb_per_1000_frames"] is None
+                else on["rss_slope"][k]["mb_per_1000_frames"] - off["rss_slope"][k]["mb_per_1000_frames"])
+            for k in ("current", "peak")}
+        d = result["recording_rss_slope_mb_per_1000_frames"]["current"]
+        if not args.quiet and d is not None:
+            print(f"recording's share of the current RSS slope: {d:+.1f} MB per 1000 frames")
+    # Top-level keys of the first run, as before (breakdown, non_matcher_percent, rss_slope, ...).
+    result.update({k: v for k, v in runs[0].items() if k not in result})
     if args.json:
-        Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+        from dm_vo.atomic import write_text_atomic
+
+        write_text_atomic(args.json, json.dumps(result, indent=2) + "\n")
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        sys.exit(main())
+    except DmVoError as e:
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(1)

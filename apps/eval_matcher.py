@@ -5,7 +5,9 @@ All matchers run through the same protocol (``dm_vo.eval.pairs.evaluate_pairs``:
 error = max(R angle, t-direction angle)) in the same run, on
 
 - the 15 real ScanNet pairs in ``../shared/data/scannet_pairs/`` and
-- held-out synthetic RGB-D pairs (ScanNet layout, covisibility 0.4–0.8), when ``--synth`` is given.
+- held-out synthetic RGB-D pairs (ScanNet layout, covisibility 0.4–0.8), when ``--synth`` is given, and
+- real consecutive frames: TUM RGB-D fr2/desk (``../shared/data/tum_fr2_desk``, 10 Hz, ground truth), pairs
+  (i, i+g) for the gaps in ``--tum-gaps``, undistorted with the published fr2 calibration, when ``--tum`` is given.
 
 Usage::
 
@@ -26,6 +28,10 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_PAIRS = REPO.parent / "shared" / "data" / "scannet_pairs"
+DEFAULT_TUM = REPO.parent / "shared" / "data" / "tum_fr2_desk"
+# TUM fr2 calibration (vision.in.tum.de/data/datasets/rgbd-dataset/file_formats): pinhole + OpenCV k1 k2 p1 p2 k3.
+TUM_FR2_K = np.array([[520.9, 0.0, 325.1], [0.0, 521.0, 249.7], [0.0, 0.0, 1.0]])
+TUM_FR2_DIST = np.array([0.2312, -0.7849, -0.0033, -0.0001, 0.9172])
 
 
 class DeepMatcherEval:
@@ -89,6 +95,44 @@ def synth_pairs_file(root: Path, max_pairs: int, tmpdir: Path) -> tuple[Path, Pa
     return p, root
 
 
+def tum_pairs_file(root: Path, gaps: list[int], tmpdir: Path, K: np.ndarray = TUM_FR2_K,
+                   dist: np.ndarray = TUM_FR2_DIST) -> tuple[Path, Path]:
+    """Undistort a TUM RGB-D folder into ``tmpdir`` and write a pairs file of frames (i, i+g) with GT relative poses.
+
+    Each frame takes the ground-truth pose nearest in time (TUM ground truth runs at 100 Hz, so within ~5 ms).
+    """
+    import cv2
+
+    from dm_vo.errors import DmVoError
+    from dm_vo.sources.tum import read_file_list
+    from dm_vo.trajectory_io import read_tum
+    from dm_vo.transforms import invert_pose
+
+    ts, paths = read_file_list(root / "rgb.txt")
+    gt = read_tum(root / "groundtruth.txt")
+    images = tmpdir / "tum_images"
+    images.mkdir(parents=True, exist_ok=True)
+    poses = []
+    for t, p in zip(ts, paths):
+        k = int(np.argmin(np.abs(gt.timestamps - t)))
+        if abs(gt.timestamps[k] - t) > 0.02:
+            raise DmVoError(f"{root / 'groundtruth.txt'}: no ground-truth pose within 20 ms of frame {p.name}")
+        poses.append(gt.poses[k])
+        img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
+        if img is None:
+            raise DmVoError(f"{p}: unreadable image")
+        cv2.imwrite(str(images / p.name), cv2.undistort(img, K, dist))
+    lines = []
+    for g in gaps:
+        for i in range(len(paths) - g):
+            T01 = invert_pose(poses[i + g]) @ poses[i]  # camera-i coordinates → camera-(i+g) coordinates
+            vals = [0, 0, *K.ravel(), *K.ravel(), *T01.ravel()]
+            lines.append(f"{paths[i].name} {paths[i + g].name} " + " ".join(f"{v:.9g}" for v in vals))
+    pf = tmpdir / "tum_pairs.txt"
+    pf.write_text("\n".join(lines) + "\n")
+    return pf, images
+
+
 def run_set(name: str, matchers: dict, pairs: Path, images: Path, resize) -> dict:
     from dm_vo.eval.pairs import evaluate_pairs
 
@@ -122,6 +166,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pairs-dir", default=str(DEFAULT_PAIRS), help="ScanNet pairs directory (images/ + pairs file)")
     ap.add_argument("--synth", default=None, help="held-out synthetic scenes (ScanNet layout) for a second table")
     ap.add_argument("--synth-pairs", type=int, default=30, help="number of synthetic pairs (default 30)")
+    ap.add_argument("--tum", nargs="?", const=str(DEFAULT_TUM), default=None,
+                    help="add real consecutive TUM fr2/desk frame pairs (default dir ../shared/data/tum_fr2_desk)")
+    ap.add_argument("--tum-gaps", default="1,3,6", help="frame gaps of the TUM pairs (default 1,3,6 = 0.1/0.3/0.6 s)")
     ap.add_argument("--no-baselines", action="store_true", help="DeepMatcher only")
     ap.add_argument("--no-xfeat", action="store_true", help="skip XFeat+LighterGlue")
     ap.add_argument("--threads", type=int, default=2)
@@ -163,6 +210,14 @@ def main(argv: list[str] | None = None) -> int:
                 if "deepmatcher" in matchers:
                     matchers["deepmatcher"].size = None  # synthetic frames at their native size
                 results["synth_val"] = run_set("synth_val", matchers, pf, root, None)
+        if args.tum:
+            gaps = [int(g) for g in args.tum_gaps.split(",") if g.strip()]
+            with tempfile.TemporaryDirectory() as td:
+                pf, images = tum_pairs_file(Path(args.tum), gaps, Path(td))
+                if "deepmatcher" in matchers:
+                    W, H = (int(v) for v in args.size.lower().split("x"))
+                    matchers["deepmatcher"].size = (W, H)
+                results["tum_fr2_desk"] = run_set("tum_fr2_desk", matchers, pf, images, (640, 480))
     except (DmVoError, MatcherError) as e:
         print(f"eval_matcher: error: {e}", file=sys.stderr)
         return 1

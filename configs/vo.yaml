@@ -4,13 +4,20 @@
 # matcher: sift until trained DeepMatcher weights ship (then deepmatcher); matcher_options go to the matcher
 #   (VO defaults for sift: contrast_threshold 0.01, see dm_vo.vo_runner.VO_MATCHER_DEFAULTS).
 # frontend: keyframe policy (kf_*), tracking loss (min_track_inliers, max_lost_frames, blank_std, blur_ratio),
-#   depth use, monocular initialisation and triangulation.
+#   depth use, monocular initialisation and triangulation, relocalization (reloc_*): a frame no recent
+#   keyframe tracks is relocalized against ALL earlier keyframes (global-descriptor retrieval of the
+#   reloc_candidates best, then matching + PnP, verified by reloc_min_inliers and reloc_min_inlier_ratio of the
+#   matches); on success tracking resumes in the same segment with a real factor. Only after max_lost_frames
+#   failures does a new segment start; its keyframes keep retrieving old keyframes to reconnect. Old keyframes
+#   are read back from map.db, reloc_cache_keyframes of them stay loaded (LRU). reloc_verify_after_gap: the
+#   first frame after skipped/lost ones must pass the same verification to be tracked.
 # two_view: essential matrix (method prosac|magsac|ransac on confidence-sorted matches, threshold in pixels,
 #   confidence-weighted refinement, rotation/planar degeneracy thresholds).
 # pnp: PnP RANSAC + LM against the keyframe's depth or triangulated points.
 # graph: GTSAM pose graph (robust kernels huber|cauchy|none, iSAM2 extra updates, final batch, sigma floors,
 #   loop chi2 consistency check of the final batch).
-# rerun: recording.rrd content. map: map.db content. loop_closure: optional loop detector (dm_vo.reloc).
+# rerun: recording.rrd content (trajectory and keyframes logged as segment entities of strip_segment_points,
+#   so memory stays flat). map: map.db content. loop_closure: optional loop detector (dm_vo.reloc).
 matcher: sift
 matcher_options: {}
 frontend:
@@ -36,6 +43,13 @@ frontend:
   min_structure_points: 20
   refine_tracking: false
   scale_seed_points: 300
+  relocalize: true
+  reloc_candidates: 3
+  reloc_min_inliers: 40
+  reloc_min_inlier_ratio: 0.25
+  reloc_min_score: 0.0
+  reloc_cache_keyframes: 4
+  reloc_verify_after_gap: true
 two_view:
   method: prosac
   threshold_px: 1.0
@@ -83,6 +97,8 @@ rerun:
   jpeg_quality: 75
   strip_every: 10
   max_strip_points: 5000
+  strip_segment_points: 200
+  batch_seconds: 5.0
 map:
   descriptors: true
   jpeg_quality: 90

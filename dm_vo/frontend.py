@@ -7,14 +7,27 @@ otherwise (monocular: map scale, propagated from keyframe pair to keyframe pair)
 to the previous keyframe and to a few recent ones in a GTSAM pose graph; loop closures from an optional
 ``loop_detector`` enter the same graph.
 
-Tracking loss is handled without stopping: blank or blurred frames are skipped, a frame that cannot be
-tracked counts as lost, and after ``max_lost_frames`` losses a new segment starts (weakly linked to the last
-keyframe, so the graph stays connected); its keyframes keep trying to reconnect to the old segment.
+Tracking loss is handled without stopping: blank or blurred frames are skipped, and a frame that no recent
+keyframe can track is *relocalized* (``relocalize``): its global descriptor (``dm_vo.reloc.descriptor``)
+retrieves the ``reloc_candidates`` most similar earlier keyframes of the whole run, each is matched and
+verified like a tracking frame (PnP against its depth or triangulated points, essential matrix + depth-ratio
+scale without structure), and the best one with ``reloc_min_inliers`` inliers becomes the reference of a new
+keyframe with an ordinary between factor: tracking resumes in the same pose frame and segment. Only after
+``max_lost_frames`` frames that neither track nor relocalize does a new segment start (weakly linked to the last
+keyframe, so the graph stays connected); its keyframes keep trying to reconnect by the same retrieval to ANY
+keyframe of another segment, and a verified match closes the gap with a real factor.
+
+Memory: per keyframe the frontend keeps only its 360-D descriptor, pose (in the graph) and a few scalars.
+Old keyframes' images, depth and points come back from a ``KeyframeStore`` when relocalization needs them
+(``run_sequence`` reads them from the map.db it is writing; the default ``MemoryKeyframeStore`` keeps them
+compressed in RAM, for tests and scripts) and their features are re-extracted, with an LRU of
+``reloc_cache_keyframes`` loaded keyframes.
 """
 
 from __future__ import annotations
 
 import time
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any, Callable, Protocol
 
@@ -32,9 +45,12 @@ from dm_vo.geometry.two_view import (
     normalize_points,
 )
 from dm_vo.graph import GraphConfig, PoseGraph, sigmas_from_inliers
+from dm_vo.mapdb import decode_depth_png, encode_depth_png
 from dm_vo.matchers.base import Matcher, Matches
+from dm_vo.reloc.descriptor import global_descriptor
+from dm_vo.reloc.retrieval import KeyframeIndex
 from dm_vo.transforms import invert_pose, make_pose, rotation_angle_deg
-from dm_vo.types import Frame, LoopConstraint
+from dm_vo.types import Frame, Intrinsics, LoopConstraint
 
 
 @dataclass
@@ -63,6 +79,13 @@ class FrontendConfig:
     min_structure_points: int = 20  # a monocular keyframe needs this many 3-D points
     refine_tracking: bool = False  # weighted E refinement on every tracked frame too (not only keyframe edges)
     scale_seed_points: int = 300  # at most this many matches triangulated for the PnP seed's depth ratio
+    relocalize: bool = True  # lost frames: retrieve + verify against every earlier keyframe before a new segment
+    reloc_candidates: int = 3  # keyframes verified per relocalization / reconnection attempt (best descriptors)
+    reloc_min_inliers: int = 40  # a relocalization or reconnection needs this many verified inliers
+    reloc_min_inlier_ratio: float = 0.25  # ... and this fraction of the candidate's matches
+    reloc_min_score: float = 0.0  # descriptor cosine similarity below which a keyframe is not even tried
+    reloc_cache_keyframes: int = 4  # LRU of old keyframes loaded (re-extracted) for relocalization
+    reloc_verify_after_gap: bool = True  # first frame after skipped/lost ones: tracking needs the reloc_min_* too
 
 
 @dataclass
@@ -77,6 +100,63 @@ class _Keyframe:
     sparse: SparseDepth | None = None  # sparse map-scale depth (monocular)
     first_inliers: int = 0
     median_depth: float = 1.0
+    descriptor: np.ndarray | None = None  # global descriptor (retrieval)
+
+
+@dataclass
+class _KfInfo:
+    """What the frontend remembers of EVERY keyframe (the pose is in the graph): enough to reload it."""
+
+    segment: int
+    frame_index: int
+    intrinsics: Intrinsics
+    median_depth: float
+
+
+@dataclass
+class StoredKeyframe:
+    """A keyframe as a ``KeyframeStore`` gives it back: image, dense depth (RGB-D) or sparse points (monocular)."""
+
+    image: np.ndarray
+    depth: np.ndarray | None = None
+    points_uv: np.ndarray | None = None
+    points_depth: np.ndarray | None = None
+
+
+class KeyframeStore(Protocol):
+    """Where relocalization finds old keyframes again. ``put`` is called for every new keyframe; ``get`` may
+    return None (then the keyframe is not a relocalization candidate)."""
+
+    def put(self, kf_id: int, kf: StoredKeyframe) -> None: ...
+
+    def get(self, kf_id: int) -> StoredKeyframe | None: ...
+
+
+class MemoryKeyframeStore:
+    """Keyframes kept in RAM, compressed (JPEG image, millimetre PNG depth, as in map.db): the default for a
+    standalone ``Frontend``. ``run_sequence`` replaces it with one that reads the map.db being written."""
+
+    def __init__(self, jpeg_quality: int = 95):
+        self.jpeg_quality = jpeg_quality
+        self._data: dict[int, tuple[bytes, bytes | None, np.ndarray | None, np.ndarray | None]] = {}
+
+    def __len__(self) -> int:
+        return len(self._data)
+
+    def put(self, kf_id: int, kf: StoredKeyframe) -> None:
+        ok, jpg = cv2.imencode(".jpg", kf.image, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
+        if not ok:
+            return
+        depth = None if kf.depth is None else encode_depth_png(kf.depth)
+        self._data[int(kf_id)] = (jpg.tobytes(), depth, kf.points_uv, kf.points_depth)
+
+    def get(self, kf_id: int) -> StoredKeyframe | None:
+        entry = self._data.get(int(kf_id))
+        if entry is None:
+            return None
+        jpg, depth, uv, z = entry
+        image = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_UNCHANGED)
+        return StoredKeyframe(image, None if depth is None else decode_depth_png(depth), uv, z)
 
 
 @dataclass
@@ -101,6 +181,7 @@ class KeyframeEvent:
     pose: np.ndarray
     points_uv: np.ndarray | None = None
     points_depth: np.ndarray | None = None
+    descriptor: np.ndarray | None = None  # global descriptor (computed when relocalization is on)
 
 
 @dataclass
@@ -112,7 +193,7 @@ class FrameResult:
     kf_id: int | None = None
     matches: Matches | None = None  # against the keyframe it was tracked to
     inliers: np.ndarray | None = None
-    reason: str = ""
+    reason: str = ""  # why not tracked; "relocalized against keyframe N (M inliers)" after a relocalization
     keyframes: list[KeyframeEvent] = field(default_factory=list)
     timings: dict[str, float] = field(default_factory=dict)
 
@@ -145,6 +226,7 @@ class Frontend:
         pnp: PnPConfig | None = None,
         graph: GraphConfig | None = None,
         loop_detector: LoopDetector | None = None,
+        keyframe_store: KeyframeStore | None = None,
     ):
         self.matcher = matcher
         self.cfg = config or FrontendConfig()
@@ -158,6 +240,9 @@ class Frontend:
         self._next_kf = 0
         self._current: _Keyframe | None = None
         self._segment = 0
+        self._next_segment = 1
+        self._last_intrinsics = None
+        self._gap = False  # the previous frame was skipped or lost: the camera may have moved anywhere
         self._prev_segment_kf: _Keyframe | None = None
         self._records: list[tuple[int, float, int, np.ndarray, np.ndarray | None]] = []  # idx, t, kf, T_kc, gt
         self._lost = 0
@@ -166,8 +251,17 @@ class Frontend:
         self._blur_hist: list[float] = []
         self._init: dict | None = None  # monocular initialisation state
         self.mono: bool | None = None
+        # Relocalization: descriptor index and info of every keyframe, loaded old keyframes (LRU), and which
+        # segments real factors have joined (union-find over segment ids).
+        self.keyframe_store: KeyframeStore = keyframe_store if keyframe_store is not None else MemoryKeyframeStore()
+        self._index = KeyframeIndex()
+        self._index_segments: list[int] = []
+        self._kf_info: dict[int, _KfInfo] = {}
+        self._loaded: OrderedDict[int, _Keyframe] = OrderedDict()
+        self._seg_parent: dict[int, int] = {}
         self.stats = {"frames": 0, "tracked": 0, "skipped": 0, "lost_frames": 0, "tracking_losses": 0,
-                      "segments": 0, "reconnections": 0, "loop_closures": 0, "rotation_only": 0}
+                      "segments": 0, "reconnections": 0, "loop_closures": 0, "rotation_only": 0,
+                      "relocalizations": 0}
         self.timings = {"matcher": 0.0, "geometry": 0.0, "graph": 0.0}
 
     # ----- per-frame entry point -------------------------------------------------------------------
@@ -175,6 +269,7 @@ class Frontend:
         self.stats["frames"] += 1
         t0 = {k: v for k, v in self.timings.items()}
         res = self._process(frame)
+        self._gap = res.status not in ("tracked", "keyframe")
         res.timings = {k: self.timings[k] - t0[k] for k in self.timings}
         return res
 
@@ -185,25 +280,40 @@ class Frontend:
             return FrameResult(frame.index, frame.timestamp, "skipped", reason=bad)
         if self.mono is None:
             self.mono = not (self.cfg.use_depth and frame.depth is not None)
+        self._last_intrinsics = frame.intrinsics
         feats = self._extract(frame.image)
         if self._current is None:
+            # Re-initialising after a loss (or still waiting for depth): the old map may be in view again.
+            found = self._relocalize(frame, feats, set())
+            if found is not None:
+                return self._resume(frame, feats, *found)
             if self.mono:
                 return self._mono_initialise(frame, feats)
             return self._start_segment(frame, feats)
         track_refine = None if self.cfg.refine_tracking else False
+        # After skipped or lost frames the camera may be anywhere, and a few aliased matches (repetitive texture)
+        # can give a confidently wrong pose: tracking must then pass the relocalization verification.
+        strict = self._gap and self.cfg.relocalize and self.cfg.reloc_verify_after_gap
         rel = self._relative(self._current, frame, feats, track_refine)
+        rel = rel if not strict or self._verified(rel) else None
         kf = self._current
+        tried = {kf.id}
         if rel is None:
             # Fall back to the recent keyframes before declaring the frame lost.
             for kid in reversed(self._kf_order[:-1]):
                 cand = self._kfs.get(kid)
-                if cand is None or cand.segment != self._segment:
+                if cand is None or not self._connected(cand.segment, self._segment):
                     continue
+                tried.add(cand.id)
                 rel = self._relative(cand, frame, feats, track_refine)
+                rel = rel if not strict or self._verified(rel) else None
                 if rel is not None:
                     kf = cand
                     break
         if rel is None:
+            found = self._relocalize(frame, feats, tried)
+            if found is not None:
+                return self._resume(frame, feats, *found)
             return self._lose(frame, feats, "too few inliers against the keyframe")
         self._lost = 0
         pose = self.graph.pose(kf.id) @ rel.T_kc
@@ -362,6 +472,7 @@ class Frontend:
         return kf
 
     def _cache(self, kf: _Keyframe) -> None:
+        self._loaded.pop(kf.id, None)
         self._kfs[kf.id] = kf
         self._kf_order.append(kf.id)
         self._kf_times[kf.id] = kf.timestamp
@@ -379,7 +490,7 @@ class Frontend:
         self.graph.add_between(i, j, rel.T_kc, s_rot, s_t)
 
     def _focal(self) -> float:
-        intr = self._current.frame.intrinsics if self._current is not None else None
+        intr = self._current.frame.intrinsics if self._current is not None else self._last_intrinsics
         return 0.5 * (intr.fx + intr.fy) if intr is not None else 500.0
 
     def _add_keyframe(self, frame: Frame, feats: Any, ref: _Keyframe, rel: _Relative) -> KeyframeEvent | None:
@@ -398,6 +509,7 @@ class Frontend:
         self._edge(ref.id, new.id, rel, ref.median_depth)
         self.timings["graph"] += time.perf_counter() - t
         self._kf_baselines.append(float(np.linalg.norm(rel.T_kc[:3, 3])))
+        self._register(new)
         self._link_recent(new, ref)
         self._cache(new)
         self._records.append((frame.index, frame.timestamp, new.id, np.eye(4), frame.gt_pose))
@@ -407,24 +519,172 @@ class Frontend:
         self.timings["graph"] += time.perf_counter() - t
         pose = self.graph.pose(new.id)
         self._last_pose = pose
-        return KeyframeEvent(new.id, frame, pose, uv, zc)
+        return KeyframeEvent(new.id, frame, pose, uv, zc, new.descriptor)
 
     def _link_recent(self, new: _Keyframe, ref: _Keyframe) -> None:
-        """Extra edges to recent keyframes, and a reconnection attempt to the previous segment."""
+        """Extra edges to recent keyframes, and reconnection attempts to other segments: the previous segment's
+        last keyframe, then (``relocalize``) retrieval over every keyframe of a segment not yet joined."""
         cands = [self._kfs[k] for k in self._kf_order[-self.cfg.recent_keyframes - 1:] if k != ref.id and k in self._kfs]
-        cands = [c for c in cands if c.segment == new.segment]
-        if self._prev_segment_kf is not None and ref.segment == new.segment:
-            cands.append(self._prev_segment_kf)
+        cands = [c for c in cands if self._connected(c.segment, new.segment)]
+        prev = self._prev_segment_kf
+        if prev is not None and self._connected(prev.segment, new.segment):
+            self._prev_segment_kf = prev = None  # joined already (relocalization or retrieval)
+        if prev is not None and ref.segment == new.segment:
+            cands.append(prev)
+        tried = {ref.id}
+        # Right after a gap (a relocalized keyframe) the recent keyframes may not see this place at all, and an
+        # edge to another segment joins two maps: such edges need the relocalization verification.
+        strict = self._gap and self.cfg.relocalize
         for kf in cands:
+            tried.add(kf.id)
             rel = self._relative(kf, new.frame, new.feats)
-            if rel is None:
+            if rel is None or ((strict or kf is prev) and self.cfg.relocalize and not self._verified(rel)):
                 continue
             t = time.perf_counter()
             self._edge(kf.id, new.id, rel, kf.median_depth)
             self.timings["graph"] += time.perf_counter() - t
             if kf is self._prev_segment_kf:
                 self.stats["reconnections"] += 1
+                self._union(kf.segment, new.segment)
                 self._prev_segment_kf = None
+        if self.cfg.relocalize:
+            self._reconnect(new, tried)
+
+    # ----- relocalization: retrieval over every keyframe, verification, resuming ----------------------
+    def _register(self, kf: _Keyframe) -> None:
+        """Remember a new graph keyframe for relocalization: descriptor, segment, and its data in the store."""
+        self._find(kf.segment)
+        if not self.cfg.relocalize:
+            return
+        kf.descriptor = global_descriptor(kf.frame.image)
+        self._index.add(kf.id, kf.descriptor)
+        self._index_segments.append(kf.segment)
+        self._kf_info[kf.id] = _KfInfo(kf.segment, kf.frame_index, kf.frame.intrinsics, kf.median_depth)
+        uv = z = None
+        if kf.sparse is not None:
+            uv, z = kf.sparse.uv, kf.sparse.z
+        self.keyframe_store.put(kf.id, StoredKeyframe(kf.frame.image, kf.depth, uv, z))
+
+    def _find(self, seg: int) -> int:
+        parent = self._seg_parent
+        root = parent.setdefault(seg, seg)
+        while parent[root] != root:
+            root = parent[root]
+        while parent[seg] != root:
+            parent[seg], seg = root, parent[seg]
+        return root
+
+    def _union(self, a: int, b: int) -> None:
+        ra, rb = self._find(a), self._find(b)
+        if ra != rb:
+            self._seg_parent[max(ra, rb)] = min(ra, rb)
+
+    def _connected(self, a: int, b: int) -> bool:
+        """Whether real (non-weak) factors join segments ``a`` and ``b``."""
+        return self._find(a) == self._find(b)
+
+    def _load(self, kf_id: int) -> _Keyframe | None:
+        """An old keyframe with features: from the tracking cache, the LRU, or the store (re-extracted)."""
+        kf = self._kfs.get(kf_id)
+        if kf is not None:
+            return kf
+        kf = self._loaded.get(kf_id)
+        if kf is not None:
+            self._loaded.move_to_end(kf_id)
+            return kf
+        info = self._kf_info.get(kf_id)
+        stored = self.keyframe_store.get(kf_id) if info is not None else None
+        if stored is None or stored.image is None:
+            return None
+        intr = info.intrinsics
+        if stored.image.shape[1] != intr.width or stored.image.shape[0] != intr.height:
+            return None
+        ts = self._kf_times.get(kf_id, 0.0)
+        frame = Frame(info.frame_index, ts, stored.image, intr, depth=stored.depth)
+        kf = _Keyframe(kf_id, info.frame_index, ts, frame, self._extract(stored.image), info.segment,
+                       median_depth=info.median_depth)
+        if not self.mono and stored.depth is not None:
+            kf.depth = stored.depth
+        if stored.points_uv is not None and stored.points_depth is not None and len(stored.points_depth):
+            kf.sparse = SparseDepth(stored.points_uv, stored.points_depth)
+        if self.cfg.reloc_cache_keyframes > 0:
+            self._loaded[kf_id] = kf
+            while len(self._loaded) > self.cfg.reloc_cache_keyframes:
+                self._loaded.popitem(last=False)
+        return kf
+
+    def _verified(self, rel: _Relative | None) -> bool:
+        c = self.cfg
+        return (rel is not None and rel.num_inliers >= c.reloc_min_inliers
+                and rel.num_inliers >= c.reloc_min_inlier_ratio * max(len(rel.matches), 1))
+
+    def _search(self, frame: Frame, feats: Any, desc: np.ndarray, exclude: set[int],
+                other_than_root: int | None = None) -> tuple[_Keyframe, _Relative] | None:
+        """Retrieve the ``reloc_candidates`` keyframes most similar to ``desc`` (optionally only those outside the
+        segment component ``other_than_root``), verify each against ``frame``; the best verified one, if any."""
+        c = self.cfg
+        if len(self._index) == 0 or c.reloc_candidates <= 0:
+            return None
+        scores = self._index.scores(desc)
+        ids = np.asarray(self._index.ids)
+        ok = scores >= c.reloc_min_score
+        if exclude:
+            ok &= ~np.isin(ids, np.fromiter(exclude, np.int64, len(exclude)))
+        if other_than_root is not None:
+            root_of = {s: self._find(s) for s in set(self._index_segments)}
+            roots = np.array([root_of[s] for s in self._index_segments])
+            ok &= roots != other_than_root
+        order = [i for i in np.argsort(-scores, kind="stable") if ok[i]][: c.reloc_candidates]
+        best: tuple[_Keyframe, _Relative] | None = None
+        for i in order:
+            kf = self._load(int(ids[i]))
+            if kf is None:
+                continue
+            rel = self._relative(kf, frame, feats)
+            if self._verified(rel) and (best is None or rel.num_inliers > best[1].num_inliers):
+                best = (kf, rel)
+        return best
+
+    def _relocalize(self, frame: Frame, feats: Any, tried: set[int]) -> tuple[_Keyframe, _Relative] | None:
+        """A frame no recent keyframe tracks: retrieval + verification against every earlier keyframe."""
+        if not self.cfg.relocalize or len(self._index) == 0:
+            return None
+        return self._search(frame, feats, global_descriptor(frame.image), tried)
+
+    def _resume(self, frame: Frame, feats: Any, kf: _Keyframe, rel: _Relative) -> FrameResult:
+        """Tracking resumes after a relocalization against ``kf``: the frame becomes a keyframe with a between
+        factor to ``kf``, in ``kf``'s segment (or, when it cannot be a keyframe, is tracked against ``kf``)."""
+        self.stats["relocalizations"] += 1
+        self._lost = 0
+        self._init = None
+        self._segment = kf.segment
+        reason = f"relocalized against keyframe {kf.id} ({rel.num_inliers} inliers)"
+        event = self._add_keyframe(frame, feats, kf, rel) if (self.mono or frame.depth is not None) else None
+        self.stats["tracked"] += 1
+        if event is not None:
+            return FrameResult(frame.index, frame.timestamp, "keyframe", event.pose, event.kf_id, rel.matches,
+                               rel.inliers, reason=reason, keyframes=[event])
+        self._cache(kf)  # the old keyframe is the tracking reference again
+        pose = self.graph.pose(kf.id) @ rel.T_kc
+        self._last_pose = pose
+        self._records.append((frame.index, frame.timestamp, kf.id, rel.T_kc, frame.gt_pose))
+        return FrameResult(frame.index, frame.timestamp, "tracked", pose, kf.id, rel.matches, rel.inliers, reason=reason)
+
+    def _reconnect(self, new: _Keyframe, tried: set[int]) -> None:
+        """While other segments are not joined to ``new``'s: retrieval + verification of their keyframes; a
+        verified one gets a real between factor to ``new`` and the two segments are joined."""
+        root = self._find(new.segment)
+        if new.descriptor is None or all(self._find(s) == root for s in list(self._seg_parent)):
+            return
+        found = self._search(new.frame, new.feats, new.descriptor, tried, other_than_root=root)
+        if found is None:
+            return
+        kf, rel = found
+        t = time.perf_counter()
+        self._edge(kf.id, new.id, rel, kf.median_depth)
+        self.timings["graph"] += time.perf_counter() - t
+        self._union(kf.segment, new.segment)
+        self.stats["reconnections"] += 1
 
     def _loops(self, kf: _Keyframe) -> None:
         if self.loop_detector is None:
@@ -464,7 +724,7 @@ class Frontend:
         self._begin(kf, self._last_pose if pose is None else pose)
         self._records.append((frame.index, frame.timestamp, kf.id, np.eye(4), frame.gt_pose))
         self.stats["tracked"] += 1
-        event = KeyframeEvent(kf.id, frame, self.graph.pose(kf.id))
+        event = KeyframeEvent(kf.id, frame, self.graph.pose(kf.id), descriptor=kf.descriptor)
         return FrameResult(frame.index, frame.timestamp, "keyframe", event.pose, kf.id, keyframes=[event])
 
     def _begin(self, kf: _Keyframe, pose: np.ndarray) -> None:
@@ -476,6 +736,7 @@ class Frontend:
         self.graph.update()
         self.timings["graph"] += time.perf_counter() - t
         self.stats["segments"] += 1
+        self._register(kf)
         self._cache(kf)
         self._loops(kf)
 
@@ -488,7 +749,8 @@ class Frontend:
         self.stats["tracking_losses"] += 1
         self._lost = 0
         self._prev_segment_kf = self._current
-        self._segment += 1
+        self._segment = self._next_segment
+        self._next_segment += 1
         self._current = None
         if self.mono:
             return self._mono_initialise(frame, feats)
@@ -534,7 +796,8 @@ class Frontend:
         kf0.median_depth = float(np.median(X[ok, 2]))
         self._begin(kf0, self._last_pose)
         self._records.append((ref.frame.index, ref.frame.timestamp, kf0.id, np.eye(4), ref.frame.gt_pose))
-        events = [KeyframeEvent(kf0.id, ref.frame, self.graph.pose(kf0.id), k0[ok].astype(np.float64), X[ok, 2])]
+        events = [KeyframeEvent(kf0.id, ref.frame, self.graph.pose(kf0.id), k0[ok].astype(np.float64), X[ok, 2],
+                                kf0.descriptor)]
         # Buffered frames: PnP against the new structure.
         for pf, pm in st["pending"]:
             rel = self._relative_from_matches(kf0, pf, pm)

@@ -3,7 +3,8 @@
 Poses are 4x4 camera-to-world matrices. An edge (i, j, T_ij) says pose_j = pose_i @ T_ij, the same
 convention as ``dm_vo.types.LoopConstraint``. Odometry edges use a Huber kernel and loop closures a Cauchy
 kernel by default, so a wrong loop closure cannot drag the whole trajectory. iSAM2 relinearises lazily, so
-each keyframe triggers a few extra ``update()`` calls; ``optimize()`` finishes with batch Levenberg-Marquardt
+each keyframe triggers up to ``isam_extra_updates`` extra ``update()`` calls, skipped once no variable's delta
+reaches the relinearisation threshold (they would change nothing); ``optimize()`` finishes with batch Levenberg-Marquardt
 over every factor, starting from the iSAM2 estimate.
 """
 
@@ -89,6 +90,11 @@ class PoseGraph:
         self._has_prior = False
         self.num_loops = 0
         self.rejected_loops = 0  # loops the final consistency check dropped
+        self.isam_updates = 0  # ISAM2.update() calls so far (extra ones are skipped when they would do nothing)
+
+    def __len__(self) -> int:
+        """Number of keyframe nodes (without copying ``keys``)."""
+        return len(self._keys)
 
     def __contains__(self, kf_id: int) -> bool:
         return int(kf_id) in self._key_set
@@ -148,11 +154,23 @@ class PoseGraph:
         if self._new_factors.size() == 0 and self._new_values.size() == 0:
             return
         self._isam.update(self._new_factors, self._new_values)
+        self.isam_updates += 1
         for _ in range(self.config.isam_extra_updates):
+            if not self._would_relinearize():
+                break  # an update without new factors would relinearize nothing: the estimate is final
             self._isam.update()
+            self.isam_updates += 1
         self._new_factors = gtsam.NonlinearFactorGraph()
         self._new_values = gtsam.Values()
         self._estimate = self._isam.calculateEstimate()
+
+    def _would_relinearize(self) -> bool:
+        """Whether the next ``ISAM2.update()`` relinearizes a variable: some delta component reaches the threshold
+        (checked on every update with ``relinearize_skip`` 1; otherwise assume it may)."""
+        if self.config.relinearize_skip != 1:
+            return True
+        delta = self._isam.getDelta().vector()
+        return bool(delta.size) and float(np.abs(delta).max()) >= self.config.relinearize_threshold
 
     def pose(self, kf_id: int) -> np.ndarray:
         """Current estimate of a keyframe pose (its initial guess if not yet updated)."""

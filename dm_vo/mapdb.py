@@ -147,8 +147,26 @@ class MapWriter:
         )
 
     def add_points(self, kf_id: int, uv: np.ndarray, depth: np.ndarray) -> None:
-        rows = [(int(kf_id), float(u), float(v), float(d)) for (u, v), d in zip(np.asarray(uv), np.asarray(depth))]
-        self._db.executemany("INSERT INTO keyframe_points VALUES (?,?,?,?)", rows)
+        uv = np.asarray(uv, np.float64).reshape(-1, 2)
+        d = np.asarray(depth, np.float64).reshape(-1)
+        if len(uv) != len(d):
+            raise DmVoError(f"map.db: keyframe {kf_id}: {len(uv)} points but {len(d)} depths; pass one depth per point")
+        rows = np.column_stack([np.full(len(d), float(kf_id)), uv, d]).tolist()  # one conversion, no per-point loop
+        self._db.executemany("INSERT INTO keyframe_points VALUES (CAST(? AS INTEGER),?,?,?)", rows)
+
+    def read_keyframe(self, kf_id: int) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray] | None:
+        """Image, depth (or None) and sparse points (uv [P,2], depth [P]) of a keyframe written so far, or None:
+        VO relocalization reads old keyframes back instead of keeping them in memory."""
+        row = self._db.execute("SELECT image_jpeg, depth_png FROM keyframes WHERE id=?", (int(kf_id),)).fetchone()
+        if row is None:
+            return None
+        image = cv2.imdecode(np.frombuffer(row[0], np.uint8), cv2.IMREAD_UNCHANGED)
+        if image is None:
+            return None
+        depth = None if row[1] is None else decode_depth_png(row[1])
+        pts = self._db.execute("SELECT u, v, depth FROM keyframe_points WHERE keyframe_id=?", (int(kf_id),)).fetchall()
+        a = np.asarray(pts, np.float64).reshape(-1, 3)
+        return image, depth, a[:, :2], a[:, 2]
 
     def close(self) -> None:
         if self._closed:

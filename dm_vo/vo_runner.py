@@ -26,7 +26,7 @@ import yaml
 from dm_vo.atomic import atomic_dir
 from dm_vo.config_merge import merge_config
 from dm_vo.errors import DmVoError
-from dm_vo.frontend import Frontend, FrontendConfig, VOTrajectory
+from dm_vo.frontend import Frontend, FrontendConfig, StoredKeyframe, VOTrajectory
 from dm_vo.geometry.pnp import PnPConfig
 from dm_vo.geometry.two_view import TwoViewConfig
 from dm_vo.graph import GraphConfig
@@ -92,6 +92,24 @@ def load_vo_config(
     if overrides:
         cfg = merge_config(cfg, overrides, overrides_from)
     return cfg
+
+
+class MapKeyframeStore:
+    """The frontend's relocalization store backed by the map.db being written: keyframes are read back from it
+    (``run_sequence`` writes every keyframe event), so old keyframes cost no RAM."""
+
+    def __init__(self, writer: MapWriter):
+        self.writer = writer
+
+    def put(self, kf_id: int, kf: StoredKeyframe) -> None:
+        pass  # run_sequence writes the keyframe (with its points) when the frontend reports it
+
+    def get(self, kf_id: int) -> StoredKeyframe | None:
+        got = self.writer.read_keyframe(kf_id)
+        if got is None:
+            return None
+        image, depth, uv, z = got
+        return StoredKeyframe(image, depth, uv if len(z) else None, z if len(z) else None)
 
 
 def config_to_dict(cfg: VOConfig) -> dict:
@@ -200,6 +218,7 @@ def run_sequence(
         bar = _progress(total, progress)
         try:
             with MapWriter(tmp / "map.db", meta=meta, jpeg_quality=cfg.map.jpeg_quality) as mapw:
+                frontend.keyframe_store = MapKeyframeStore(mapw)
                 it = iter(source)
                 prev: Frame | None = None
                 gt0_inv: np.ndarray | None = None
@@ -218,7 +237,9 @@ def run_sequence(
                     n += 1
                     res = frontend.process(frame)
                     for ev in res.keyframes:
-                        desc = descriptor_fn(ev.frame.image) if descriptor_fn is not None else None
+                        desc = None
+                        if descriptor_fn is not None:  # the frontend's own (relocalization) descriptor when it has one
+                            desc = ev.descriptor if ev.descriptor is not None else descriptor_fn(ev.frame.image)
                         mapw.add_keyframe(ev.kf_id, ev.frame.timestamp, ev.pose, ev.frame.intrinsics, ev.frame.image,
                                           ev.frame.depth if not frontend.mono else None, desc, ev.frame.name)
                         if ev.points_uv is not None and len(ev.points_uv):
@@ -241,7 +262,7 @@ def run_sequence(
                     if bar is not None:
                         bar.update(1)
                         el = time.perf_counter() - t_start
-                        bar.set_postfix(fps=f"{n / max(el, 1e-9):.1f}", kf=frontend.graph.keys.__len__(),
+                        bar.set_postfix(fps=f"{n / max(el, 1e-9):.1f}", kf=len(frontend.graph),
                                         lost=frontend.stats["lost_frames"], refresh=False)
                 if n == 0:
                     raise DmVoError(f"{where}: the source yielded no frames; check the path and topic")
@@ -304,6 +325,7 @@ def _summary(frontend: Frontend, traj: VOTrajectory, n: int, elapsed: float, t_d
         "tracking_losses": s["tracking_losses"],
         "segments": s["segments"],
         "reconnections": s["reconnections"],
+        "relocalizations": s["relocalizations"],
         "loop_closures": s["loop_closures"],
         "rotation_only_frames": s["rotation_only"],
         "fps": n / elapsed if elapsed > 0 else None,

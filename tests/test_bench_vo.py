@@ -1,10 +1,16 @@
-"""VO benchmark helpers: the RSS slope fit the report is based on, and the plane source's rendering."""
+"""VO benchmark: the RSS slope fit, the plane source's rendering, the timing wrappers and a short real run."""
 
 from __future__ import annotations
 
-import numpy as np
+import json
+import sys
+import time
 
-from apps.bench_vo import PlaneSource, rss_slopes
+import numpy as np
+import pytest
+
+from apps.bench_vo import PlaneSource, _timed, main, rss_slopes, trajectory_bytes
+from dm_vo.errors import DmVoError
 
 
 def test_rss_slope_after_warmup():
@@ -31,3 +37,61 @@ def test_plane_source_depth_is_the_plane():
     Xc = np.stack([(u - K[0, 2]) / K[0, 0] * f.depth, (v - K[1, 2]) / K[1, 1] * f.depth, f.depth], -1).reshape(-1, 3)
     Xw = Xc @ f.gt_pose[:3, :3].T + f.gt_pose[:3, 3]
     assert np.allclose(Xw[:, 2], 2.0, atol=1e-4)
+
+
+def test_timed_subclass_accumulates_and_keeps_behaviour():
+    class A:
+        def __init__(self, x):
+            self.x = x
+
+        def f(self, y):
+            time.sleep(0.01)
+            return self.x + y
+
+    acc = {"k": 0.0}
+    T = _timed(A, ("f", "missing"), acc, "k")
+    a = T(2)
+    assert isinstance(a, A) and a.f(3) == 5 and acc["k"] >= 0.01
+
+
+def test_trajectory_bytes_counts_each_array_once():
+    T = np.eye(4)
+    recs = [(i, 0.1 * i, 0, T, None) for i in range(10)]
+    b = trajectory_bytes(recs)
+    assert T.nbytes < b < 10 * (200 + T.nbytes) + sys.getsizeof(recs)
+    assert trajectory_bytes(recs + [(10, 1.0, 0, np.eye(4), np.eye(4))]) - b >= 2 * T.nbytes
+
+
+def test_bench_runs_what_dm_vo_run_runs(tmp_path, capsys):
+    js = tmp_path / "b.json"
+    assert main(["--frames", "24", "--size", "128x96", "--every", "8", "--rerun", "off", "--no-progress", "--json", str(js)]) == 0
+    r = json.loads(js.read_text())
+    assert len(r["runs"]) == 1 and r["runs"][0]["rerun"] is False
+    # The VO SIFT default (contrast 0.01), read back from the matcher the run used.
+    assert r["matcher"] == "sift" and r["sift_contrast_threshold"] == pytest.approx(0.01)
+    parts = r["breakdown"]
+    assert set(parts) == {"decode", "matcher", "geometry", "graph", "rerun", "map", "other"}
+    assert sum(p["percent"] for p in parts.values()) == pytest.approx(100.0, abs=0.5)
+    assert parts["map"]["ms_per_frame"] > 0 and parts["rerun"]["ms_per_frame"] == 0
+    assert r["non_matcher_percent"] == pytest.approx(100 - parts["matcher"]["percent"], abs=0.01)
+    assert r["trajectory"]["records"] == r["tracked"] > 20 and r["trajectory"]["bytes"] > 20 * 128
+    assert [c["frame"] for c in r["rss_checkpoints"]] == [0, 8, 16, 23]
+    assert "everything but the matcher" in capsys.readouterr().out
+
+
+def test_bench_rejects_bad_arguments():
+    with pytest.raises(DmVoError, match="--size"):
+        main(["--size", "big"])
+    with pytest.raises(DmVoError, match="--out"):
+        main(["--out", "x", "--rerun", "both"])
+
+
+@pytest.mark.slow
+def test_bench_both_runs_each_mode_in_its_own_process(tmp_path):
+    js = tmp_path / "b.json"
+    assert main(["--frames", "12", "--size", "96x72", "--every", "4", "--no-progress", "--quiet", "--json", str(js)]) == 0
+    r = json.loads(js.read_text())
+    assert [x["rerun"] for x in r["runs"]] == [True, False]
+    assert r["runs"][0]["recording_mb"] > 0 and r["runs"][1]["recording_mb"] is None
+    assert r["runs"][0]["breakdown"]["rerun"]["ms_per_frame"] > 0
+    assert "recording_rss_slope_mb_per_1000_frames" in r

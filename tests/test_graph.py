@@ -115,3 +115,31 @@ def test_wrong_loop_alone_leaves_the_odometry_solution():
     assert g.rejected_loops == 1
     assert max(np.abs(poses[i] - ref_poses[i]).max() for i in range(N)) < 1e-6
 
+
+
+def test_extra_isam_updates_skipped_only_when_they_change_nothing():
+    gt = circle()
+    # Exact initial guesses: nothing to relinearize, so each keyframe costs one ISAM2.update().
+    g = PoseGraph()
+    g.add_pose(0, gt[0])
+    g.update()
+    for i in range(1, N):
+        g.add_pose(i, gt[i])
+        g.add_between(i - 1, i, invert_pose(gt[i - 1]) @ gt[i], 0.01, 0.01)
+        g.update()
+    assert g.isam_updates == N and len(g) == N == len(g.keys)
+    # A far-off initial guess needs the extra updates, and the estimate matches always running them.
+    def far(skip_check: bool) -> PoseGraph:
+        h = PoseGraph(GraphConfig(isam_extra_updates=3))
+        if not skip_check:
+            h._would_relinearize = lambda: True
+        h.add_pose(0, gt[0])
+        for i in range(1, N):
+            h.add_pose(i, gt[i] @ make_pose(cv2.Rodrigues(np.array([0.2, 0.0, 0.1]))[0], [0.3, 0, 0]))
+            h.add_between(i - 1, i, invert_pose(gt[i - 1]) @ gt[i], 0.01, 0.01)
+        h.update()
+        return h
+    a, b = far(True), far(False)
+    assert 1 < a.isam_updates <= b.isam_updates == 4
+    assert max(np.abs(a.pose(i) - b.pose(i)).max() for i in range(N)) < 1e-6
+    assert max(np.abs(a.pose(i) - gt[i]).max() for i in range(N)) < 1e-3

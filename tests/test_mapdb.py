@@ -164,3 +164,23 @@ def test_unreadable_schema_version(tmp_path):
     db.commit()
     db.close()
     _assert_rejected(path, "unreadable schema version")
+
+
+def test_points_many_at_once_and_length_mismatch(tmp_path):
+    path = tmp_path / "map.db"
+    rng = np.random.default_rng(1)
+    uv, z = rng.uniform(0, 60, (500, 2)), rng.uniform(0.5, 4.0, 500)
+    K = Intrinsics(60.0, 61.0, 31.5, 23.5, 64, 48)
+    with MapWriter(path) as w:
+        w.add_keyframe(4, 0.0, np.eye(4), K, np.zeros((48, 64), np.uint8))
+        w.add_points(4, uv.astype(np.float32), z)
+        w.add_points(4, np.zeros((0, 2)), np.zeros(0))
+        with pytest.raises(DmVoError, match="500 points but 3 depths"):
+            w.add_points(4, uv, z[:3])
+    with MapReader(path) as r:
+        got_uv, got_z = r.points(4)
+        np.testing.assert_allclose(got_uv, uv.astype(np.float32))
+        np.testing.assert_allclose(got_z, z)
+    db = sqlite3.connect(path)
+    assert db.execute("SELECT DISTINCT typeof(keyframe_id) FROM keyframe_points").fetchall() == [("integer",)]
+    db.close()

@@ -126,7 +126,8 @@ def test_config_file_matches_defaults_and_rejects_unknown_keys(tmp_path):
 def _ate_on_off(frames, tmp_path) -> tuple[dict, dict]:
     out = {}
     for on in (False, True):
-        cfg = {"loop_closure": {"enabled": on}, "rerun": {"enabled": False}}
+        # Relocalization off: its retrieval reconnection of a re-initialised segment would hide the loop detector's effect.
+        cfg = {"loop_closure": {"enabled": on}, "rerun": {"enabled": False}, "frontend": {"relocalize": False}}
         out[on] = run_sequence(frames, tmp_path / f"lc_{on}", config=cfg, progress=False)
     return out[False], out[True]
 

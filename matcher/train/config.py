@@ -12,6 +12,7 @@ import yaml
 from matcher.errors import MatcherError
 from matcher.train.homography_data import HomographyConfig
 from matcher.train.losses import LossConfig
+from matcher.train.realmv_data import TeacherConfig
 from matcher.train.rgbd_data import RGBDConfig
 
 
@@ -33,9 +34,12 @@ class DataSection:
     rgbd_val_roots: list = field(default_factory=list)  # held-out scenes for validation
     scannet_index: str | None = None  # LoFTR pair-index file for a real ScanNet export
     scannet_root: str | None = None
-    mix: dict = field(default_factory=lambda: {"homography": 1.0, "rgbd": 1.0, "scannet": 1.0})
+    teacher_root: str | None = None  # apps/build_teacher_pairs.py output (directory with index.json): source realmv
+    teacher_val_sets: list = field(default_factory=lambda: ["mv_bundler_et_kermit/kermit"])  # whole sets held out
+    mix: dict = field(default_factory=lambda: {"homography": 1.0, "rgbd": 1.0, "scannet": 1.0, "realmv": 1.0})
     homography: HomographyConfig = field(default_factory=HomographyConfig)
     rgbd: RGBDConfig = field(default_factory=RGBDConfig)
+    teacher: TeacherConfig = field(default_factory=TeacherConfig)
 
 
 @dataclass

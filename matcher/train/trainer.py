@@ -25,6 +25,7 @@ from matcher.errors import MatcherError
 from matcher.train import ddp
 from matcher.train.config import TrainConfig, config_to_dict
 from matcher.train.homography_data import HomographyPairs, PhotoCache, list_photos, split_photos
+from matcher.train.realmv_data import TeacherPairs, read_teacher_index, resolve_photos_root, split_by_set
 from matcher.train.rgbd_data import RGBDPairs, read_pair_index, scan_scenes
 from matcher.train.step import TrainStep, collate
 from matcher.train.validate import evaluate_batches
@@ -128,7 +129,7 @@ class DataMix:
     def __init__(self, sources: dict[str, object], weights: dict[str, float], seed: int) -> None:
         self.names = [n for n in sources if weights.get(n, 0) > 0]
         if not self.names:
-            raise MatcherError("data: no training source configured (photos_root, rgbd_roots or scannet_index)")
+            raise MatcherError("data: no training source configured (photos_root, rgbd_roots, scannet_index or teacher_root)")
         w = np.array([float(weights[n]) for n in self.names])
         self.p = w / w.sum()
         self.sources = sources
@@ -171,6 +172,14 @@ def build_data(cfg: TrainConfig, log=print) -> tuple[DataMix, dict[str, list[dic
         srecs = read_pair_index(_resolve(d.scannet_index), _resolve(d.scannet_root) or ".")
         sources["scannet"] = RGBDPairs(srecs, hw, d.seed, d.rgbd, True, "scannet")
         log(f"scannet: {len(srecs)} indexed pairs")
+    if d.teacher_root:
+        trecs, tidx = read_teacher_index(_resolve(d.teacher_root))
+        troot = resolve_photos_root(tidx, trecs, [_resolve(d.photos_root)])
+        t_train, t_val = split_by_set(trecs, list(d.teacher_val_sets or []))
+        sources["realmv"] = TeacherPairs(t_train, troot, hw, d.seed, d.teacher, True, "realmv")
+        if t_val:
+            val_sources["realmv"] = TeacherPairs(t_val, troot, hw, d.seed + 3000, d.teacher, False, "realmv")
+        log(f"realmv: {len(t_train)} teacher pairs, {len(t_val)} held out ({', '.join(d.teacher_val_sets or [])})")
     mix = DataMix(sources, d.mix, d.seed)
     val: dict[str, list[dict]] = {}
     bs = max(1, min(4, cfg.data.batch_size))
