@@ -17,7 +17,7 @@
 # graph: GTSAM pose graph (robust kernels huber|cauchy|none, iSAM2 extra updates, final batch, sigma floors,
 #   loop chi2 consistency check of the final batch).
 # rerun: recording.rrd content (trajectory and keyframes logged as segment entities of strip_segment_points,
-#   so memory stays flat). map: map.db content. loop_closure: optional loop detector (dm_vo.reloc).
+#   so each frame re-logs at most one segment). map: map.db content. loop_closure: optional loop detector (dm_vo.reloc).
 matcher: sift
 matcher_options: {}
 frontend:
