@@ -150,8 +150,12 @@ class Teacher:
         self.xf = XFeatMatcher(top_k=cfg.top_k, min_conf=cfg.lg_min_conf, device=cfg.device)
         self.torch = self.xf._torch
         self._feats: dict[str, object] = {}
-        self._sift: dict[str, tuple[np.ndarray, np.ndarray | None]] = {}
-        self._sift_det = cv2.SIFT_create(nfeatures=4000) if cfg.sift else None
+        self._sift_feats: dict[str, object] = {}
+        self._sift = None
+        if cfg.sift:
+            from dm_vo.matchers.sift import SiftMatcher
+
+            self._sift = SiftMatcher(n_features=4000, ratio=cfg.sift_ratio, mutual=False)
 
     def features(self, key: str, img: np.ndarray):
         f = self._feats.get(key)
@@ -181,23 +185,16 @@ class Teacher:
         m = self.xf.match_features(top(f0), top(f1))
         return m.kpts0.astype(np.float64), m.kpts1.astype(np.float64)
 
-    def sift(self, key: str, img: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-        s = self._sift.get(key)
-        if s is None:
-            kp, des = self._sift_det.detectAndCompute(img, None)
-            s = (np.array([k.pt for k in kp], np.float64).reshape(-1, 2), des)
-            self._sift[key] = s
-        return s
-
     def sift_matches(self, k0: str, img0: np.ndarray, k1: str, img1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        (p0, d0), (p1, d1) = self.sift(k0, img0), self.sift(k1, img1)
-        if d0 is None or d1 is None or len(p0) < 2 or len(p1) < 2:
-            return np.zeros((0, 2)), np.zeros((0, 2))
-        knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(d0, d1, k=2)
-        good = [m[0] for m in knn if len(m) == 2 and m[0].distance < self.cfg.sift_ratio * m[1].distance]
-        if not good:
-            return np.zeros((0, 2)), np.zeros((0, 2))
-        return p0[[g.queryIdx for g in good]], p1[[g.trainIdx for g in good]]
+        """SIFT ratio-test matches (no mutual check), with each image's features extracted once."""
+        feats = []
+        for key, img in ((k0, img0), (k1, img1)):
+            f = self._sift_feats.get(key)
+            if f is None:
+                f = self._sift_feats[key] = self._sift.extract(img)
+            feats.append(f)
+        m = self._sift.match_features(*feats)
+        return m.kpts0.astype(np.float64), m.kpts1.astype(np.float64)
 
 
 def _dedup(base0: np.ndarray, add0: np.ndarray, add1: np.ndarray, px: float) -> tuple[np.ndarray, np.ndarray]:

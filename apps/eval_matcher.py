@@ -204,20 +204,17 @@ def main(argv: list[str] | None = None) -> int:
         results: dict = {}
         pdir = Path(args.pairs_dir)
         results["scannet15"] = run_set("scannet15", matchers, pdir / "scannet_sample_pairs_with_gt.txt", pdir / "images", (640, 480))
+        if args.tum:  # real sets first, at the network size; the synthetic set then runs at its native size
+            gaps = [int(g) for g in args.tum_gaps.split(",") if g.strip()]
+            with tempfile.TemporaryDirectory() as td:
+                pf, images = tum_pairs_file(Path(args.tum), gaps, Path(td))
+                results["tum_fr2_desk"] = run_set("tum_fr2_desk", matchers, pf, images, (640, 480))
         if args.synth:
             with tempfile.TemporaryDirectory() as td:
                 pf, root = synth_pairs_file(Path(args.synth), args.synth_pairs, Path(td))
                 if "deepmatcher" in matchers:
                     matchers["deepmatcher"].size = None  # synthetic frames at their native size
                 results["synth_val"] = run_set("synth_val", matchers, pf, root, None)
-        if args.tum:
-            gaps = [int(g) for g in args.tum_gaps.split(",") if g.strip()]
-            with tempfile.TemporaryDirectory() as td:
-                pf, images = tum_pairs_file(Path(args.tum), gaps, Path(td))
-                if "deepmatcher" in matchers:
-                    W, H = (int(v) for v in args.size.lower().split("x"))
-                    matchers["deepmatcher"].size = (W, H)
-                results["tum_fr2_desk"] = run_set("tum_fr2_desk", matchers, pf, images, (640, 480))
     except (DmVoError, MatcherError) as e:
         print(f"eval_matcher: error: {e}", file=sys.stderr)
         return 1
