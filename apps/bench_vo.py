@@ -139,17 +139,25 @@ PARTS = ["decode", "matcher", "geometry", "graph", "rerun", "map", "other"]
 
 
 def _timed(cls: type, methods: tuple[str, ...], acc: dict, key: str) -> type:
-    """Subclass of ``cls`` whose ``methods`` (and constructor) add their wall time to ``acc[key]``."""
+    """Subclass of ``cls`` whose ``methods`` (and constructor) add their wall time to ``acc[key]``.
+
+    Only the outermost timed call counts, so a timed method calling another (``__exit__`` → ``close``) is not
+    counted twice.
+    """
+    depth = [0]
 
     def wrap(name: str):
         orig = getattr(cls, name)
 
         def timed(self, *a, **kw):
+            depth[0] += 1
             t = time.perf_counter()
             try:
                 return orig(self, *a, **kw)
             finally:
-                acc[key] += time.perf_counter() - t
+                depth[0] -= 1
+                if depth[0] == 0:
+                    acc[key] += time.perf_counter() - t
 
         timed.__name__ = name
         return timed
@@ -193,7 +201,8 @@ def run_once(frames: int, size: tuple[int, int], cfg, progress: bool = True, eve
 
     src.keyframe_count = lambda: len(created[-1].graph) if created else 0
     vo_runner.Frontend = _CountingFrontend
-    vo_runner.RerunLogger = _timed(orig[1], ("log_frame", "log_keyframe", "log_final", "close"), acc, "rerun")
+    # Only what runs inside run_sequence's timed loop ("total"): the recording's log_final/close come after it.
+    vo_runner.RerunLogger = _timed(orig[1], ("log_frame", "log_keyframe"), acc, "rerun")
     vo_runner.MapWriter = _timed(orig[2], ("add_keyframe", "add_points", "update_pose", "set_meta", "read_keyframe",
                                            "close", "__exit__"), acc, "map")
     with tempfile.TemporaryDirectory() as tmp:

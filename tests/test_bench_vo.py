@@ -95,3 +95,17 @@ def test_bench_both_runs_each_mode_in_its_own_process(tmp_path):
     assert r["runs"][0]["recording_mb"] > 0 and r["runs"][1]["recording_mb"] is None
     assert r["runs"][0]["breakdown"]["rerun"]["ms_per_frame"] > 0
     assert "recording_rss_slope_mb_per_1000_frames" in r
+
+
+def test_timed_counts_nested_calls_once():
+    class W:
+        def close(self):
+            time.sleep(0.02)
+
+        def __exit__(self, *exc):
+            self.close()
+
+    acc = {"k": 0.0}
+    w = _timed(W, ("close", "__exit__"), acc, "k")()
+    w.__exit__(None, None, None)
+    assert 0.02 <= acc["k"] < 0.04  # counted twice it would be >= 0.04
