@@ -28,7 +28,9 @@ from typing import Iterator
 import cv2
 import numpy as np
 
+from apps.process_memory import limit_malloc_arenas
 from dm_vo.errors import DmVoError
+from dm_vo.frame_records import RECORD_DTYPE
 from dm_vo.transforms import make_pose
 from dm_vo.types import Frame, Intrinsics
 
@@ -165,18 +167,6 @@ def _timed(cls: type, methods: tuple[str, ...], acc: dict, key: str) -> type:
     return type(f"Timed{cls.__name__}", (cls,), {m: wrap(m) for m in ("__init__", *methods) if hasattr(cls, m)})
 
 
-def trajectory_bytes(records: list) -> int:
-    """Bytes held by the frontend's per-frame trajectory records (tuples of scalars and 4x4 arrays)."""
-    seen: set[int] = set()
-    total = sys.getsizeof(records)
-    for r in records:
-        for o in (r, *r) if isinstance(r, tuple) else (r,):
-            if id(o) not in seen:
-                seen.add(id(o))
-                total += sys.getsizeof(o)
-    return total
-
-
 def effective_matcher_options(cfg) -> dict:
     """The options run_sequence gives the matcher: VO's defaults for it, then the config's."""
     from dm_vo.vo_runner import VO_MATCHER_DEFAULTS
@@ -224,8 +214,8 @@ def run_once(frames: int, size: tuple[int, int], cfg, progress: bool = True, eve
     # run_sequence's "other" holds the recording and the map; the rest (descriptors, checks, progress) stays "other".
     sec["other"] = max(loop - sum(sec[k] for k in PARTS[:-1]), 0.0)
     breakdown = {k: {"ms_per_frame": 1000 * sec[k] / n, "percent": 100 * sec[k] / loop} for k in PARTS}
-    records = getattr(fe, "_records", [])
-    tb = trajectory_bytes(records)
+    records = fe._records  # FrameRecords: allocated chunks of RECORD_DTYPE rows
+    tb = records.nbytes
     cps = src.checkpoints
     matcher = fe.matcher
     sift = getattr(matcher, "_sift", None)
@@ -239,7 +229,8 @@ def run_once(frames: int, size: tuple[int, int], cfg, progress: bool = True, eve
         "non_matcher_ms_per_frame": 1000 * (loop - sec["matcher"]) / n,
         "peak_rss_mb": src.rss_samples, "max_rss_mb": peak_rss_mb(), "rss_before_mb": rss0, "rss_checkpoints": cps,
         "rss_slope": {"current": rss_slopes(cps, "rss_mb"), "peak": rss_slopes(cps, "peak_rss_mb")},
-        "trajectory": {"records": len(records), "bytes": tb, "bytes_per_frame": tb / max(len(records), 1)},
+        "trajectory": {"records": len(records), "bytes": tb, "bytes_per_frame": RECORD_DTYPE.itemsize},
+        "keyframe_reuses": s.get("keyframe_reuses", 0),
         "graph_factors": int(fe.graph._all.size()) if hasattr(fe.graph, "_all") else None,
         "rerun": bool(cfg.rerun.enabled), "recording_mb": rrd_mb,
         "ate_rmse_m": (s["ate"] or {}).get("rmse"),
@@ -318,6 +309,7 @@ def main(argv: list[str] | None = None) -> int:
             over["matcher"] = args.matcher
         over["rerun"] = {"enabled": mode == "on"}
         cfg = load_vo_config(args.config, over, "command line")
+        limit_malloc_arenas()  # as dm-vo run does (MALLOC_ARENA_MAX in the environment overrides)
         runs = [run_once(args.frames, size, cfg, not args.no_progress, args.every, args.out)]
     if not args.quiet:
         for r in runs:

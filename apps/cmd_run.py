@@ -32,8 +32,11 @@ def default_out_dir(source: str) -> Path:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from apps.process_memory import limit_malloc_arenas
     from dm_vo.sources import open_source
     from dm_vo.vo_runner import load_vo_config, run_sequence
+
+    limit_malloc_arenas()  # RSS stays flat on long runs (see apps/process_memory.py)
 
     overrides: dict = {}
     if args.matcher:

@@ -10,14 +10,18 @@
 #   matches); on success tracking resumes in the same segment with a real factor. Only after max_lost_frames
 #   failures does a new segment start; its keyframes keep retrieving old keyframes to reconnect. Old keyframes
 #   are read back from map.db, reloc_cache_keyframes of them stay loaded (LRU). reloc_verify_after_gap: the
-#   first frame after skipped/lost ones must pass the same verification to be tracked.
+#   first frame after skipped/lost ones must pass the same verification to be tracked. reuse_keyframes: a frame
+#   that would become a keyframe first tries the reuse_candidates old keyframes nearest its pose; one that tracks
+#   it (same verification, inside the keyframe policy) becomes the current keyframe again, joined to the last by
+#   a loop factor, so a revisited path adds no keyframes (needs relocalize).
 # two_view: essential matrix (method prosac|magsac|ransac on confidence-sorted matches, threshold in pixels,
 #   confidence-weighted refinement, rotation/planar degeneracy thresholds).
 # pnp: PnP RANSAC + LM against the keyframe's depth or triangulated points.
 # graph: GTSAM pose graph (robust kernels huber|cauchy|none, iSAM2 extra updates, final batch, sigma floors,
 #   loop chi2 consistency check of the final batch).
 # rerun: recording.rrd content (trajectory and keyframes logged as segment entities of strip_segment_points,
-#   so each frame re-logs at most one segment). map: map.db content. loop_closure: optional loop detector (dm_vo.reloc).
+#   so each frame re-logs at most one segment; image_every N: the rerun SDK keeps ~4 KB per logged image until
+#   the recording closes, so raise it for very long runs). map: map.db content. loop_closure: optional loop detector (dm_vo.reloc).
 matcher: sift
 matcher_options: {}
 frontend:
@@ -50,6 +54,8 @@ frontend:
   reloc_min_score: 0.0
   reloc_cache_keyframes: 4
   reloc_verify_after_gap: true
+  reuse_keyframes: true
+  reuse_candidates: 3
 two_view:
   method: prosac
   threshold_px: 1.0

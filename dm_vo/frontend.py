@@ -17,6 +17,10 @@ keyframe with an ordinary between factor: tracking resumes in the same pose fram
 keyframe, so the graph stays connected); its keyframes keep trying to reconnect by the same retrieval to ANY
 keyframe of another segment, and a verified match closes the gap with a real factor.
 
+Revisits (``reuse_keyframes``): a frame about to become a keyframe first tries the old keyframes nearest its pose;
+one that tracks it well becomes the current keyframe again, joined to the one just left by a loop factor, so a
+path walked twice adds no keyframes and memory stays flat.
+
 Memory: per keyframe the frontend keeps only its 360-D descriptor, pose (in the graph) and a few scalars.
 Old keyframes' images, depth and points come back from a ``KeyframeStore`` when relocalization needs them
 (``run_sequence`` reads them from the map.db it is writing; the default ``MemoryKeyframeStore`` keeps them
@@ -34,6 +38,7 @@ from typing import Any, Callable, Protocol
 import cv2
 import numpy as np
 
+from dm_vo.frame_records import FrameRecords, to_pose
 from dm_vo.geometry.pnp import PnPConfig, solve_pnp
 from dm_vo.geometry.scale import SparseDepth, backproject, depth_at, scale_from_known_depth
 from dm_vo.geometry.triangulate import triangulate
@@ -86,6 +91,8 @@ class FrontendConfig:
     reloc_min_score: float = 0.0  # descriptor cosine similarity below which a keyframe is not even tried
     reloc_cache_keyframes: int = 4  # LRU of old keyframes loaded (re-extracted) for relocalization
     reloc_verify_after_gap: bool = True  # first frame after skipped/lost ones: tracking needs the reloc_min_* too
+    reuse_keyframes: bool = True  # revisited place: track an old keyframe there (+ loop factor) instead of a new one
+    reuse_candidates: int = 3  # nearest old keyframes (by pose) tried before a new keyframe is made
 
 
 @dataclass
@@ -111,6 +118,7 @@ class _KfInfo:
     frame_index: int
     intrinsics: Intrinsics
     median_depth: float
+    first_inliers: int = 0
 
 
 @dataclass
@@ -244,7 +252,7 @@ class Frontend:
         self._last_intrinsics = None
         self._gap = False  # the previous frame was skipped or lost: the camera may have moved anywhere
         self._prev_segment_kf: _Keyframe | None = None
-        self._records: list[tuple[int, float, int, np.ndarray, np.ndarray | None]] = []  # idx, t, kf, T_kc, gt
+        self._records = FrameRecords()  # per tracked frame: index, time, keyframe, T_kc, ground truth
         self._lost = 0
         self._last_pose = np.eye(4)
         self._kf_baselines: list[float] = []
@@ -261,7 +269,8 @@ class Frontend:
         self._seg_parent: dict[int, int] = {}
         self.stats = {"frames": 0, "tracked": 0, "skipped": 0, "lost_frames": 0, "tracking_losses": 0,
                       "segments": 0, "reconnections": 0, "loop_closures": 0, "rotation_only": 0,
-                      "relocalizations": 0}
+                      "relocalizations": 0, "keyframe_reuses": 0}
+        self._edges: set[tuple[int, int]] = set()  # keyframe pairs joined by a factor (unordered)
         self.timings = {"matcher": 0.0, "geometry": 0.0, "graph": 0.0}
 
     # ----- per-frame entry point -------------------------------------------------------------------
@@ -320,9 +329,20 @@ class Frontend:
         self._last_pose = pose
         if kf.first_inliers == 0:
             kf.first_inliers = max(rel.two_view.num_inliers, rel.num_inliers)
+            if kf.id in self._kf_info:
+                self._kf_info[kf.id].first_inliers = kf.first_inliers
         if rel.method == "rotation":
             self.stats["rotation_only"] += 1
         if self._needs_keyframe(kf, rel, frame):
+            reused = self._reuse(frame, feats, kf, rel, pose)
+            if reused is not None:
+                old, rel_old = reused
+                pose = self.graph.pose(old.id) @ rel_old.T_kc
+                self._last_pose = pose
+                self._records.append(frame.index, frame.timestamp, old.id, rel_old.T_kc, frame.gt_pose)
+                self.stats["tracked"] += 1
+                return FrameResult(frame.index, frame.timestamp, "tracked", pose, old.id, rel_old.matches,
+                                   rel_old.inliers, reason=f"revisited keyframe {old.id}")
             if track_refine is False:
                 # The keyframe edge gets the refined two-view pose (geometry only: the matches are reused).
                 t = time.perf_counter()
@@ -334,7 +354,7 @@ class Frontend:
                 self.stats["tracked"] += 1
                 return FrameResult(frame.index, frame.timestamp, "keyframe", event.pose, event.kf_id, rel.matches,
                                    rel.inliers, keyframes=[event])
-        self._records.append((frame.index, frame.timestamp, kf.id, rel.T_kc, frame.gt_pose))
+        self._records.append(frame.index, frame.timestamp, kf.id, rel.T_kc, frame.gt_pose)
         self.stats["tracked"] += 1
         return FrameResult(frame.index, frame.timestamp, "tracked", pose, kf.id, rel.matches, rel.inliers)
 
@@ -446,9 +466,13 @@ class Frontend:
     def _needs_keyframe(self, kf: _Keyframe, rel: _Relative, frame: Frame) -> bool:
         if not self.mono and frame.depth is None:
             return False  # a depth run needs depth in its keyframes
-        c = self.cfg
         if kf is not self._current:
             return True  # tracked only by an older keyframe: the current one has lost overlap
+        return self._left_keyframe(kf, rel)
+
+    def _left_keyframe(self, kf: _Keyframe, rel: _Relative) -> bool:
+        """The keyframe policy: the frame has moved far enough from ``kf`` (or lost enough overlap)."""
+        c = self.cfg
         rot = rotation_angle_deg(rel.T_kc[:3, :3])
         trans = float(np.linalg.norm(rel.T_kc[:3, 3]))
         # Overlap is judged on the matches' geometric inliers (not only those with known 3-D), so a
@@ -474,7 +498,7 @@ class Frontend:
     def _cache(self, kf: _Keyframe) -> None:
         self._loaded.pop(kf.id, None)
         self._kfs[kf.id] = kf
-        self._kf_order.append(kf.id)
+        self._kf_order = [k for k in self._kf_order if k != kf.id] + [kf.id]
         self._kf_times[kf.id] = kf.timestamp
         self._current = kf
         keep = set(self._kf_order[-(self.cfg.recent_keyframes + 1):])
@@ -488,6 +512,53 @@ class Frontend:
     def _edge(self, i: int, j: int, rel: _Relative, median_depth: float) -> None:
         s_rot, s_t = sigmas_from_inliers(rel.num_inliers, rel.rms_px, self._focal(), median_depth, self.graph.config)
         self.graph.add_between(i, j, rel.T_kc, s_rot, s_t)
+        self._edges.add((min(i, j), max(i, j)))
+
+    def _reuse(self, frame: Frame, feats: Any, kf: _Keyframe, rel: _Relative,
+               pose: np.ndarray) -> tuple[_Keyframe, _Relative] | None:
+        """The frame has left ``kf``: if it is back where an older keyframe of the same map was made, that keyframe
+        becomes the current one instead of a new keyframe (the map, graph and memory then stop growing on a
+        revisited path) and a loop factor joins it to ``kf``. Candidates are the ``reuse_candidates`` old keyframes
+        nearest the frame's pose that the keyframe policy would not leave; each is matched and must pass the
+        relocalization verification."""
+        c = self.cfg
+        if not (c.reuse_keyframes and c.relocalize and c.reuse_candidates > 0):
+            return None
+        cands: list[tuple[float, int]] = []
+        for kid, info in self._kf_info.items():
+            if kid in self._kfs or kid == kf.id or not self._connected(info.segment, self._segment):
+                continue
+            T = invert_pose(self.graph.pose(kid)) @ pose  # the frame in the old keyframe's camera frame
+            d = float(np.linalg.norm(T[:3, 3])) / max(c.kf_translation_ratio * info.median_depth, 1e-9)
+            if d < 1.0 and rotation_angle_deg(T[:3, :3]) < c.kf_rotation_deg:
+                cands.append((d, kid))
+        best: tuple[_Keyframe, _Relative] | None = None
+        for _, kid in sorted(cands)[: c.reuse_candidates]:
+            old = self._load(kid)
+            if old is None:
+                continue
+            old.first_inliers = self._kf_info[kid].first_inliers
+            r = self._relative(old, frame, feats, False)
+            if not self._verified(r) or self._left_keyframe(old, r):
+                continue
+            if best is None or r.num_inliers > best[1].num_inliers:
+                best = (old, r)
+        if best is None:
+            return None
+        old, r = best
+        if (min(kf.id, old.id), max(kf.id, old.id)) not in self._edges:
+            # pose_old = pose_kf @ T_kc(kf) @ T_kc(old)^-1; the two measurements' noises add.
+            s1 = sigmas_from_inliers(rel.num_inliers, rel.rms_px, self._focal(), kf.median_depth, self.graph.config)
+            s2 = sigmas_from_inliers(r.num_inliers, r.rms_px, self._focal(), old.median_depth, self.graph.config)
+            t = time.perf_counter()
+            self.graph.add_loop(LoopConstraint(kf.id, old.id, rel.T_kc @ invert_pose(r.T_kc),
+                                               float(np.hypot(s1[0], s2[0])), float(np.hypot(s1[1], s2[1]))))
+            self._edges.add((min(kf.id, old.id), max(kf.id, old.id)))
+            self.graph.update()
+            self.timings["graph"] += time.perf_counter() - t
+        self.stats["keyframe_reuses"] += 1
+        self._cache(old)
+        return old, r
 
     def _focal(self) -> float:
         intr = self._current.frame.intrinsics if self._current is not None else self._last_intrinsics
@@ -512,7 +583,7 @@ class Frontend:
         self._register(new)
         self._link_recent(new, ref)
         self._cache(new)
-        self._records.append((frame.index, frame.timestamp, new.id, np.eye(4), frame.gt_pose))
+        self._records.append(frame.index, frame.timestamp, new.id, np.eye(4), frame.gt_pose)
         self._loops(new)
         t = time.perf_counter()
         self.graph.update()
@@ -602,7 +673,7 @@ class Frontend:
         ts = self._kf_times.get(kf_id, 0.0)
         frame = Frame(info.frame_index, ts, stored.image, intr, depth=stored.depth)
         kf = _Keyframe(kf_id, info.frame_index, ts, frame, self._extract(stored.image), info.segment,
-                       median_depth=info.median_depth)
+                       first_inliers=info.first_inliers, median_depth=info.median_depth)
         if not self.mono and stored.depth is not None:
             kf.depth = stored.depth
         if stored.points_uv is not None and stored.points_depth is not None and len(stored.points_depth):
@@ -667,7 +738,7 @@ class Frontend:
         self._cache(kf)  # the old keyframe is the tracking reference again
         pose = self.graph.pose(kf.id) @ rel.T_kc
         self._last_pose = pose
-        self._records.append((frame.index, frame.timestamp, kf.id, rel.T_kc, frame.gt_pose))
+        self._records.append(frame.index, frame.timestamp, kf.id, rel.T_kc, frame.gt_pose)
         return FrameResult(frame.index, frame.timestamp, "tracked", pose, kf.id, rel.matches, rel.inliers, reason=reason)
 
     def _reconnect(self, new: _Keyframe, tried: set[int]) -> None:
@@ -722,7 +793,7 @@ class Frontend:
             return FrameResult(frame.index, frame.timestamp, "lost", reason="no depth to start a segment")
         kf = self._new_kf(frame, feats)
         self._begin(kf, self._last_pose if pose is None else pose)
-        self._records.append((frame.index, frame.timestamp, kf.id, np.eye(4), frame.gt_pose))
+        self._records.append(frame.index, frame.timestamp, kf.id, np.eye(4), frame.gt_pose)
         self.stats["tracked"] += 1
         event = KeyframeEvent(kf.id, frame, self.graph.pose(kf.id), descriptor=kf.descriptor)
         return FrameResult(frame.index, frame.timestamp, "keyframe", event.pose, kf.id, keyframes=[event])
@@ -795,14 +866,14 @@ class Frontend:
         kf0.sparse = SparseDepth(k0[ok], X[ok, 2])
         kf0.median_depth = float(np.median(X[ok, 2]))
         self._begin(kf0, self._last_pose)
-        self._records.append((ref.frame.index, ref.frame.timestamp, kf0.id, np.eye(4), ref.frame.gt_pose))
+        self._records.append(ref.frame.index, ref.frame.timestamp, kf0.id, np.eye(4), ref.frame.gt_pose)
         events = [KeyframeEvent(kf0.id, ref.frame, self.graph.pose(kf0.id), k0[ok].astype(np.float64), X[ok, 2],
                                 kf0.descriptor)]
         # Buffered frames: PnP against the new structure.
         for pf, pm in st["pending"]:
             rel = self._relative_from_matches(kf0, pf, pm)
             if rel is not None:
-                self._records.append((pf.index, pf.timestamp, kf0.id, rel.T_kc, pf.gt_pose))
+                self._records.append(pf.index, pf.timestamp, kf0.id, rel.T_kc, pf.gt_pose)
                 self.stats["tracked"] += 1
         self.stats["tracked"] += 1
         self._init = None
@@ -812,7 +883,7 @@ class Frontend:
         event = self._add_keyframe(frame, feats, kf0, rel)
         self.stats["tracked"] += 1
         if event is None:  # cannot happen with enough triangulated points, but stay consistent
-            self._records.append((frame.index, frame.timestamp, kf0.id, T_kc, frame.gt_pose))
+            self._records.append(frame.index, frame.timestamp, kf0.id, T_kc, frame.gt_pose)
             return FrameResult(frame.index, frame.timestamp, "tracked", self.graph.pose(kf0.id) @ T_kc, kf0.id, m,
                                tv.inliers, keyframes=events)
         events.append(event)
@@ -825,17 +896,20 @@ class Frontend:
         t = time.perf_counter()
         kf_poses = self.graph.optimize()
         self.timings["graph"] += time.perf_counter() - t
-        recs = sorted(self._records, key=lambda r: r[0])
-        poses = np.array([kf_poses[kid] @ T for _, _, kid, T, _ in recs]).reshape(-1, 4, 4)
+        recs = self._records.rows()
+        recs = recs[np.argsort(recs["index"], kind="stable")]
+        kf_T = np.array([kf_poses[int(k)] for k in recs["kf_id"]]).reshape(-1, 4, 4)
+        poses = kf_T @ to_pose(recs["T_kc"])
+        gts = to_pose(recs["gt"])
         kids = sorted(kf_poses)
         return VOTrajectory(
-            frame_indices=[r[0] for r in recs],
-            timestamps=np.array([r[1] for r in recs], np.float64),
+            frame_indices=recs["index"].tolist(),
+            timestamps=recs["timestamp"].astype(np.float64),
             poses=poses,
             kf_ids=kids,
             kf_timestamps=np.array([self._kf_times[k] for k in kids], np.float64),
             kf_poses=np.array([kf_poses[k] for k in kids]).reshape(-1, 4, 4),
-            gt_poses=[r[4] for r in recs],
+            gt_poses=[g if h else None for g, h in zip(gts, recs["has_gt"])],
         )
 
 

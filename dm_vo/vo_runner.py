@@ -327,6 +327,7 @@ def _summary(frontend: Frontend, traj: VOTrajectory, n: int, elapsed: float, t_d
         "reconnections": s["reconnections"],
         "relocalizations": s["relocalizations"],
         "loop_closures": s["loop_closures"],
+        "keyframe_reuses": s["keyframe_reuses"],
         "rotation_only_frames": s["rotation_only"],
         "fps": n / elapsed if elapsed > 0 else None,
         "seconds": {k: round(v, 4) for k, v in tm.items()},

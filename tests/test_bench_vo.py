@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import json
-import sys
 import time
 
 import numpy as np
 import pytest
 
-from apps.bench_vo import PlaneSource, _timed, main, rss_slopes, trajectory_bytes
+from apps.bench_vo import PlaneSource, _timed, main, rss_slopes
 from dm_vo.errors import DmVoError
 
 
@@ -52,14 +51,6 @@ def test_timed_subclass_accumulates_and_keeps_behaviour():
     T = _timed(A, ("f", "missing"), acc, "k")
     a = T(2)
     assert isinstance(a, A) and a.f(3) == 5 and acc["k"] >= 0.01
-
-
-def test_trajectory_bytes_counts_each_array_once():
-    T = np.eye(4)
-    recs = [(i, 0.1 * i, 0, T, None) for i in range(10)]
-    b = trajectory_bytes(recs)
-    assert T.nbytes < b < 10 * (200 + T.nbytes) + sys.getsizeof(recs)
-    assert trajectory_bytes(recs + [(10, 1.0, 0, np.eye(4), np.eye(4))]) - b >= 2 * T.nbytes
 
 
 def test_bench_runs_what_dm_vo_run_runs(tmp_path, capsys):

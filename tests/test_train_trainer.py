@@ -168,3 +168,12 @@ def test_cli_train_smoke(tmp_path):
     assert main(["train", "--config", str(cfg_path), "--out", str(out), "--max-steps", "3", "--resume"]) == 0
     assert torch.load(out / "last.pt", weights_only=True)["step"] == 3
     assert main(["train", "--config", str(tmp_path / "missing.yaml")]) != 0
+
+
+@pytest.mark.parametrize("path", sorted((Path(__file__).resolve().parents[1] / "configs").glob("train_*.yaml")),
+                         ids=lambda p: p.stem)
+def test_shipped_train_configs_load(path):
+    # Every shipped recipe parses into a TrainConfig with no unknown keys, and its schedule is a known one.
+    cfg = load_train_config(path)
+    assert cfg.optim.total_steps > cfg.optim.warmup_steps >= 0
+    assert cfg.optim.schedule in ("cosine", "step", "constant")
