@@ -1,7 +1,7 @@
 """Export a training checkpoint as shipped weights: half precision, the network's checkpoint format, sha256 manifest.
 
     python -m matcher.train.export runs/cpu/best.pt                      # -> matcher/weights/deepmatcher-cpu-v1.pt
-    python -m matcher.train.export runs/cpu/best.pt --name deepmatcher-cpu-v2 --no-default
+    python -m matcher.train.export runs/cpu/best.pt --name deepmatcher-cpu-v4 --no-default
 
 The manifest entry for the checkpoint's preset (``matcher/weights/manifest.json``) is replaced, so
 ``load_model(preset)`` loads these weights by default.
