@@ -1,9 +1,10 @@
 """Process-level memory setting for long VO runs: fewer glibc malloc arenas.
 
 glibc gives each thread that meets a locked arena a new one (up to 8 x cores), and memory freed into an arena
-is rarely returned; OpenCV's and torch's worker threads allocate per frame, so RSS crept up by 1-2 MB per 1000
-frames on the VO benchmark with the default, and stayed flat with one arena (``apps/bench_vo.py``, measured in
-docs/vo.md). ``MALLOC_ARENA_MAX`` in the environment wins: set it to override this.
+is rarely returned. OpenCV's and torch's worker threads allocate on every frame. On the 3000-frame VO benchmark
+at 320x240 with the recording off, the current / peak RSS slope was +1.7 / +4.2 MB per 1000 frames with the
+default arenas and +1.3 / +1.2 with this cap. At 160x120 it was +0.7 / +0.7 with the default and +0.1 / +0.6
+with the cap (docs/vo.md, "Performance"). Set ``MALLOC_ARENA_MAX`` in the environment to override the cap.
 """
 
 from __future__ import annotations
