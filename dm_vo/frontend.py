@@ -333,16 +333,15 @@ class Frontend:
                 self._kf_info[kf.id].first_inliers = kf.first_inliers
         if rel.method == "rotation":
             self.stats["rotation_only"] += 1
-        if self._needs_keyframe(kf, rel, frame):
-            reused = self._reuse(frame, feats, kf, rel, pose)
-            if reused is not None:
-                old, rel_old = reused
-                pose = self.graph.pose(old.id) @ rel_old.T_kc
-                self._last_pose = pose
-                self._records.append(frame.index, frame.timestamp, old.id, rel_old.T_kc, frame.gt_pose)
-                self.stats["tracked"] += 1
-                return FrameResult(frame.index, frame.timestamp, "tracked", pose, old.id, rel_old.matches,
-                                   rel_old.inliers, reason=f"revisited keyframe {old.id}")
+        reason = ""
+        needs_keyframe = self._needs_keyframe(kf, rel, frame)
+        reused = self._reuse(frame, feats, kf, rel, pose) if needs_keyframe else None
+        if reused is not None:
+            kf, rel = reused  # tracked against the revisited keyframe instead of making a new one
+            pose = self.graph.pose(kf.id) @ rel.T_kc
+            self._last_pose = pose
+            reason = f"revisited keyframe {kf.id}"
+        elif needs_keyframe:
             if track_refine is False:
                 # The keyframe edge gets the refined two-view pose (geometry only: the matches are reused).
                 t = time.perf_counter()
@@ -356,7 +355,8 @@ class Frontend:
                                    rel.inliers, keyframes=[event])
         self._records.append(frame.index, frame.timestamp, kf.id, rel.T_kc, frame.gt_pose)
         self.stats["tracked"] += 1
-        return FrameResult(frame.index, frame.timestamp, "tracked", pose, kf.id, rel.matches, rel.inliers)
+        return FrameResult(frame.index, frame.timestamp, "tracked", pose, kf.id, rel.matches, rel.inliers,
+                           reason=reason)
 
     # ----- image checks ------------------------------------------------------------------------------
     def _image_problem(self, image: np.ndarray) -> str:
@@ -537,7 +537,6 @@ class Frontend:
             old = self._load(kid)
             if old is None:
                 continue
-            old.first_inliers = self._kf_info[kid].first_inliers
             r = self._relative(old, frame, feats, False)
             if not self._verified(r) or self._left_keyframe(old, r):
                 continue
