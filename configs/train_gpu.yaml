@@ -21,3 +21,4 @@ train:
   ckpt_every_min: 3
   val_every: 250
   val_pairs: 32
+  ema_decay: 0.999  # weight EMA (matcher/train/ema.py): what validation scores and export ships; not in the paper

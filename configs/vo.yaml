@@ -47,6 +47,8 @@ frontend:
   min_structure_points: 20
   refine_tracking: false
   scale_seed_points: 300
+  direct_pnp: true  # RGB-D tracking frames: pose from PnP RANSAC alone (E only for keyframe edges)
+  direct_pnp_reproj_px: 1.0
   relocalize: true
   reloc_candidates: 3
   reloc_min_inliers: 40

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import time
 from collections import OrderedDict
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Callable, Protocol
 
 import cv2
@@ -84,6 +84,8 @@ class FrontendConfig:
     min_structure_points: int = 20  # a monocular keyframe needs this many 3-D points
     refine_tracking: bool = False  # weighted E refinement on every tracked frame too (not only keyframe edges)
     scale_seed_points: int = 300  # at most this many matches triangulated for the PnP seed's depth ratio
+    direct_pnp: bool = True  # RGB-D tracking frames: PnP RANSAC on the matches with depth, no essential matrix
+    direct_pnp_reproj_px: float = 1.0  # its inlier threshold (the E path it replaces gated matches at 1 px first)
     relocalize: bool = True  # lost frames: retrieve + verify against every earlier keyframe before a new segment
     reloc_candidates: int = 3  # keyframes verified per relocalization / reconnection attempt (best descriptors)
     reloc_min_inliers: int = 40  # a relocalization or reconnection needs this many verified inliers
@@ -240,6 +242,8 @@ class Frontend:
         self.cfg = config or FrontendConfig()
         self.tv_cfg = two_view or TwoViewConfig()
         self.pnp_cfg = pnp or PnPConfig()
+        # Direct PnP replaces the essential matrix's 1 px gate on tracking frames: its own inlier bar is as tight.
+        self._direct_pnp_cfg = replace(self.pnp_cfg, reproj_px=self.cfg.direct_pnp_reproj_px)
         self.graph = PoseGraph(graph)
         self.loop_detector = loop_detector
         self._kfs: dict[int, _Keyframe] = {}  # feature cache: current + recent keyframes (+ last of the old segment)
@@ -404,6 +408,13 @@ class Frontend:
         intr0, intr1 = kf.frame.intrinsics, frame.intrinsics
         # Plain tracking frames of a depth run (refine False) get their pose from PnP: no planar model selection.
         fast = refine is False and not self.mono
+        if fast and self.cfg.direct_pnp and kf.depth is not None:
+            # Metric PnP alone fixes the pose; the essential matrix (and its scale seed) is only needed for the
+            # edges that become keyframe factors, which are re-estimated on the full path. Falls through to it
+            # when the keyframe's depth does not cover enough of the matches.
+            rel = self._pnp_only(kf, frame, m, None)
+            if rel is not None:
+                return rel
         tv = estimate_relative_pose(m.kpts0, m.kpts1, m.confidence, intr0, intr1, self.tv_cfg, refine=refine,
                                     select_model=not fast)
         if not tv.ok or tv.num_inliers < self.cfg.min_track_inliers:
@@ -446,8 +457,10 @@ class Frontend:
             return _Relative(invert_pose(make_pose(tv.R, tv.t * s)), tv.num_inliers, tv.rms_px, tv, m, tv.inliers, "ratio")
         return None
 
-    def _pnp_only(self, kf: _Keyframe, frame: Frame, m: Matches, tv: TwoViewResult) -> _Relative | None:
-        """No usable essential matrix (tiny or degenerate motion): PnP RANSAC on every match with known depth."""
+    def _pnp_only(self, kf: _Keyframe, frame: Frame, m: Matches, tv: TwoViewResult | None) -> _Relative | None:
+        """PnP RANSAC on every match with known depth: when there is no usable essential matrix (tiny or
+        degenerate motion), or directly (``tv`` None) for RGB-D tracking frames, whose two-view summary (inliers,
+        rotation-compensated parallax for the keyframe policy) is then derived from the metric pose."""
         if len(m) < self.cfg.min_track_inliers:
             return None
         z = self._structure_depth(kf, m.kpts0)
@@ -455,11 +468,17 @@ class Frontend:
         if known.sum() < max(self.pnp_cfg.min_inliers, self.cfg.min_track_inliers):
             return None
         X3 = backproject(normalize_points(m.kpts0[known], kf.frame.intrinsics), z[known])
-        pnp = solve_pnp(X3, m.kpts1[known], frame.intrinsics, self.pnp_cfg)
+        pnp = solve_pnp(X3, m.kpts1[known], frame.intrinsics, self.pnp_cfg if tv is not None else self._direct_pnp_cfg)
         if not pnp.ok or pnp.num_inliers < self.cfg.min_track_inliers:
             return None
         inl = np.zeros(len(m), bool)
         inl[np.flatnonzero(known)[pnp.inliers]] = True
+        if tv is None:
+            par = compensated_parallax_deg(pnp.R, normalize_points(m.kpts0[inl], kf.frame.intrinsics),
+                                           normalize_points(m.kpts1[inl], frame.intrinsics))
+            tn = float(np.linalg.norm(pnp.t))
+            tv = TwoViewResult(True, pnp.R, pnp.t / tn if tn > 0 else np.zeros(3), inl, "pnp",
+                               float(np.median(par)), pnp.rms_px, reason="metric PnP (no essential matrix)")
         return _Relative(invert_pose(make_pose(pnp.R, pnp.t)), pnp.num_inliers, pnp.rms_px, tv, m, inl, "pnp")
 
     # ----- keyframes ---------------------------------------------------------------------------------

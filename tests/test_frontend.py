@@ -42,6 +42,30 @@ def test_rgbd_tracks_every_frame_accurately(frames):
     assert set(fe.timings) == {"matcher", "geometry", "graph"} and fe.timings["matcher"] > 0
 
 
+@pytest.mark.parametrize("direct", [True, False])
+def test_rgbd_tracking_frames_pose_by_direct_pnp_or_essential(frames, direct, monkeypatch):
+    """Direct PnP (default) and the essential-matrix path both track accurately; only the second estimates E
+    for plain tracking frames (refine=False), keyframe edges get E on both."""
+    import dm_vo.frontend as frontend_mod
+
+    calls = []
+    real = frontend_mod.estimate_relative_pose
+
+    def spy(*a, **kw):
+        calls.append(kw.get("refine"))
+        return real(*a, **kw)
+
+    monkeypatch.setattr(frontend_mod, "estimate_relative_pose", spy)
+    fe = Frontend(create_matcher("sift"), FrontendConfig(direct_pnp=direct))
+    statuses = []
+    tr = drive(fe, frames, lambda r: statuses.append(r.status))
+    rmse, _ = ate(tr, "se3")
+    assert rmse < 0.01 and fe.stats["tracking_losses"] == 0
+    n_tracked = statuses.count("tracked")
+    assert n_tracked > 10 and None in calls  # keyframe edges: the refined two-view pose
+    assert calls.count(False) == (0 if direct else n_tracked + statuses.count("keyframe") - 1)
+
+
 def test_monocular_tracks_with_scale_propagation(frames):
     fe = Frontend(create_matcher("sift"), FrontendConfig(use_depth=False))
     events = []

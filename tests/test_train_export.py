@@ -38,3 +38,20 @@ def test_export_half_precision_manifest_and_reload(tmp_path):
         if v.is_floating_point():
             assert torch.allclose(v, w.float(), rtol=1e-2, atol=1e-3), k
     assert main([str(tmp_path / "nope.pt")]) == 1
+
+
+def test_export_ships_the_ema_weights(tmp_path):
+    _, cfg = tiny_cfg(tmp_path, ema_decay=0.5)
+    torch.manual_seed(0)
+    tr = Trainer(cfg, tmp_path / "run")
+    tr.fit(max_steps=2)
+    wdir = tmp_path / "weights"
+    wdir.mkdir()
+    out, _ = export(tmp_path / "run" / "last.pt", name="tiny-ema", weights_dir=wdir)
+    assert load_checkpoint(out)["meta"]["ema"] is True
+    net = load_any(out).state_dict()
+    ema, raw = tr.ema.module.state_dict(), tr.model.state_dict()
+    fl = [k for k in ema if ema[k].is_floating_point() and not torch.allclose(ema[k], raw[k], atol=1e-2)]
+    assert fl, "two steps at lr 1e-3 should move some weights off their EMA"
+    for k in fl:
+        assert torch.allclose(net[k].float(), ema[k], rtol=1e-2, atol=1e-3), k

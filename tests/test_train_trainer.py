@@ -94,6 +94,28 @@ def test_resume_reproduces_next_step_exactly(tmp_path):
     assert [r["step"] for r in lines if r["type"] == "train"] == [1, 2, 3, 4, 5]
 
 
+def test_ema_resumes_exactly_and_is_what_init_loads(tmp_path):
+    from matcher.train.trainer import load_model_state
+
+    _, cfg = tiny_cfg(tmp_path, ema_decay=0.9)
+    torch.manual_seed(0)
+    a = Trainer(cfg, tmp_path / "a")
+    a.fit(max_steps=3)
+    ck = torch.load(tmp_path / "a" / "last.pt", weights_only=True)
+    assert ck["ema"]["updates"] == 3
+    a.fit(max_steps=5)
+    (tmp_path / "b").mkdir()
+    torch.save(ck, tmp_path / "b" / "last.pt")
+    b = Trainer(cfg, tmp_path / "b", resume=True)
+    b.fit(max_steps=5)
+    ea, eb = a.ema.module.state_dict(), b.ema.module.state_dict()
+    assert all(torch.equal(ea[k], eb[k]) for k in ea)
+    model = a.model.state_dict()
+    assert any(not torch.equal(ea[k], model[k]) for k in ea if ea[k].is_floating_point())
+    init = load_model_state(tmp_path / "a" / "last.pt")
+    assert all(torch.equal(init[k], ea[k]) for k in ea)
+
+
 def _ddp_worker(rank: int, world: int, port: int, cfg_path: str, out: str) -> None:
     import os
 

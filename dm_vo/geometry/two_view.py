@@ -50,7 +50,7 @@ class TwoViewResult:
     R: np.ndarray = field(default_factory=lambda: np.eye(3))
     t: np.ndarray = field(default_factory=lambda: np.zeros(3))
     inliers: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))  # over the input matches
-    model: str = "failed"  # essential | planar | rotation | failed
+    model: str = "failed"  # essential | planar | rotation | failed (| pnp: summary of a metric PnP pose)
     parallax_deg: float = 0.0  # median rotation-compensated parallax of the inliers
     rms_px: float = float("inf")  # RMS Sampson error of the inliers, pixels
     gric_h: float = float("nan")

@@ -69,6 +69,7 @@ class TrainSection:
     fine_pad_min: int = 200
     psi: float = 8.0
     plot: bool = True
+    ema_decay: float = 0.0  # > 0: keep an EMA of the weights (matcher/train/ema.py); validated, kept and exported
 
 
 @dataclass

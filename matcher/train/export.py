@@ -36,10 +36,12 @@ def model_from_training_checkpoint(ck: dict, source: str = "checkpoint"):
     from matcher.config import load_preset
     from matcher.model import DeepMatcher
 
+    from matcher.train.ema import training_weights
+
     cfg = load_preset(ck["preset"], ck.get("preset_overrides") or None)
     net = DeepMatcher(cfg)
     try:
-        net.load_state_dict(ck["model"])
+        net.load_state_dict(training_weights(ck))
     except RuntimeError as e:
         raise MatcherError(f"{source}: weights do not fit preset '{ck['preset']}' ({str(e).splitlines()[0]})") from None
     return net
@@ -80,6 +82,7 @@ def export(train_ckpt: str | Path, name: str | None = None, weights_dir: str | P
         "train_size": list(tc.get("data", {}).get("size", [])),
         "data_mix": {k: float(v) for k, v in (tc.get("data", {}).get("mix") or {}).items()},
         "source_checkpoint": str(train_ckpt),
+        "ema": bool(ck.get("ema")),
     }
     save_checkpoint(out, net, meta=meta, half=True)
     register_weights(ck["preset"], out, make_default=make_default, path=wdir / "manifest.json")

@@ -24,6 +24,7 @@ from torch import nn
 from matcher.errors import MatcherError
 from matcher.train import ddp
 from matcher.train.config import TrainConfig, config_to_dict
+from matcher.train.ema import ModelEMA, training_weights
 from matcher.train.homography_data import HomographyPairs, PhotoCache, list_photos, split_photos
 from matcher.train.realmv_data import TeacherPairs, read_teacher_index, resolve_photos_root, split_by_set
 from matcher.train.rgbd_data import RGBDPairs, read_pair_index, scan_scenes
@@ -47,13 +48,13 @@ def build_model(cfg: TrainConfig) -> tuple[nn.Module, object]:
 
 
 def load_model_state(path: str | Path) -> dict:
-    """Model state dict from a training checkpoint or a shipped checkpoint (weights_only)."""
+    """Model state dict from a training checkpoint (its EMA weights when it has them) or a shipped checkpoint."""
     p = Path(path)
     if not p.is_file():
         raise MatcherError(f"{p}: checkpoint not found")
     ck = torch.load(p, map_location="cpu", weights_only=True)
     if isinstance(ck, dict) and ck.get("format") == TRAIN_CKPT_FORMAT:
-        return ck["model"]
+        return training_weights(ck)
     for k in ("state_dict", "model"):
         if isinstance(ck, dict) and isinstance(ck.get(k), dict):
             return {n: t.float() for n, t in ck[k].items()}
@@ -229,6 +230,7 @@ class Trainer:
         self.autocast = autocast_factory(self.device, cfg.train.amp)
         amp = "bf16" if cfg.train.amp == "auto" else cfg.train.amp
         self.scaler = torch.amp.GradScaler(self.device.type, enabled=(amp == "fp16"))
+        self.ema = ModelEMA(self.model, cfg.train.ema_decay) if cfg.train.ema_decay > 0 else None
         self.step = 0
         self.best_score = -1.0
         self.best_step = -1
@@ -251,6 +253,7 @@ class Trainer:
             "scheduler": self.sched.state_dict(),
             "scaler": self.scaler.state_dict(),
             "rng_torch": torch.get_rng_state(),
+            "ema": self.ema.state_dict() if self.ema else None,
             "best_score": self.best_score,
             "best_step": self.best_step,
             "preset": self.cfg.model.preset,
@@ -278,6 +281,11 @@ class Trainer:
             g["lr"] = g["initial_lr"] * lam(self.sched.last_epoch)
         self.scaler.load_state_dict(ck["scaler"]) if ck.get("scaler") else None
         torch.set_rng_state(ck["rng_torch"])
+        if self.ema is not None:
+            if ck.get("ema"):
+                self.ema.load_state_dict(ck["ema"])
+            else:  # EMA switched on for a resumed run: start it from the resumed weights
+                self.ema = ModelEMA(self.model, self.cfg.train.ema_decay)
         self.step = int(ck["step"])
         self.best_score = float(ck.get("best_score", -1.0))
         self.best_step = int(ck.get("best_step", -1))
@@ -302,6 +310,8 @@ class Trainer:
         self.scaler.step(self.opt)
         self.scaler.update()
         self.sched.step()
+        if self.ema is not None:
+            self.ema.update(self.model)
         self.step += 1
         out = {k: float(v.detach()) for k, v in losses.items()}
         out["grad_norm"] = float(gn)
@@ -312,8 +322,9 @@ class Trainer:
     def validate(self) -> dict:
         res: dict = {"type": "val", "step": self.step}
         scores = []
+        net = self.ema.module if self.ema is not None else self.model
         for name, batches in self.val.items():
-            m = evaluate_batches(self.model, [_to(b, self.device) for b in batches], self.autocast)
+            m = evaluate_batches(net, [_to(b, self.device) for b in batches], self.autocast)
             res[name] = m
             scores.append(m["score"])
         res["score"] = float(np.mean(scores)) if scores else 0.0

@@ -1,0 +1,38 @@
+# Fourth CPU phase (issue #7): continue deepmatcher-cpu-v3 with an EMA of the weights (train.ema_decay), the
+# weights that validation scores and export ships. Session 3 measured ±4 AUC points between consecutive checkpoints
+# of one run on the real evaluation sets; an EMA with a ~140-step half-life averages that noise away. A second,
+# gentler cosine from 3e-4, and a larger share of the real multi-view teacher pairs.
+#   python -m apps.build_teacher_pairs --photos ../shared/data/photos --out work_data/teacher   # once
+#   python -m apps.cli train --config configs/train_cpu_ema.yaml --out runs/cpu_ema
+model:
+  preset: deepmatcher-cpu
+  init: runs/cpu_anneal/last.pt  # the v3 weights
+data:
+  size: [320, 240]
+  batch_size: 4
+  seed: 4  # new sample order and augmentations after the v3 runs (seed 0)
+  photos_root: ../shared/data/photos
+  val_fraction: 0.05
+  rgbd_roots: [work_data/synth/train]
+  rgbd_val_roots: [work_data/synth/val]
+  teacher_root: work_data/teacher
+  teacher_val_sets: [mv_bundler_et_kermit/kermit, stereo_middlebury_v3q]
+  mix: {homography: 0.2, rgbd: 0.3, realmv: 0.5}
+optim:
+  lr: 3.0e-4
+  weight_decay: 0.1
+  clip: 0.5
+  schedule: cosine
+  warmup_steps: 20
+  warmup_start: 0.1
+  total_steps: 800
+  min_lr_ratio: 0.02
+train:
+  device: cpu
+  amp: none  # this host is AVX2-only (no native bf16): bf16 autocast measured ~280 s/step vs fp32 far less; use bf16 only on bf16-capable CPUs/GPUs
+  threads: 2
+  ckpt_every_min: 5
+  val_every: 100
+  val_pairs: 16
+  log_every: 10
+  ema_decay: 0.995
