@@ -4,6 +4,9 @@
 # gentler cosine from 3e-4, and a larger share of the real multi-view teacher pairs.
 #   python -m apps.build_teacher_pairs --photos ../shared/data/photos --out work_data/teacher   # once
 #   python -m apps.cli train --config configs/train_cpu_ema.yaml --out runs/cpu_ema
+# On a fresh machine (no runs/cpu_anneal), start from the v3 file instead:
+#   git show 0b54812:matcher/weights/deepmatcher-cpu-v3.pt > v3.pt   # if it is no longer in the tree
+#   python -m apps.cli train --config configs/train_cpu_ema.yaml --out runs/cpu_ema --set model.init=v3.pt
 model:
   preset: deepmatcher-cpu
   init: runs/cpu_anneal/last.pt  # the v3 weights

@@ -35,7 +35,6 @@ def model_from_training_checkpoint(ck: dict, source: str = "checkpoint"):
     """DeepMatcher with the weights of a training checkpoint (preset + overrides recorded in it)."""
     from matcher.config import load_preset
     from matcher.model import DeepMatcher
-
     from matcher.train.ema import training_weights
 
     cfg = load_preset(ck["preset"], ck.get("preset_overrides") or None)
