@@ -531,7 +531,7 @@ class Frontend:
     def _edge(self, i: int, j: int, rel: _Relative, median_depth: float) -> None:
         s_rot, s_t = sigmas_from_inliers(rel.num_inliers, rel.rms_px, self._focal(), median_depth, self.graph.config)
         self.graph.add_between(i, j, rel.T_kc, s_rot, s_t)
-        self._edges.add((min(i, j), max(i, j)))
+        self._edges.add(_pair(i, j))
 
     def _reuse(self, frame: Frame, feats: Any, kf: _Keyframe, rel: _Relative,
                pose: np.ndarray) -> tuple[_Keyframe, _Relative] | None:
@@ -564,14 +564,14 @@ class Frontend:
         if best is None:
             return None
         old, r = best
-        if (min(kf.id, old.id), max(kf.id, old.id)) not in self._edges:
+        if _pair(kf.id, old.id) not in self._edges:
             # pose_old = pose_kf @ T_kc(kf) @ T_kc(old)^-1; the two measurements' noises add.
             s1 = sigmas_from_inliers(rel.num_inliers, rel.rms_px, self._focal(), kf.median_depth, self.graph.config)
             s2 = sigmas_from_inliers(r.num_inliers, r.rms_px, self._focal(), old.median_depth, self.graph.config)
             t = time.perf_counter()
             self.graph.add_loop(LoopConstraint(kf.id, old.id, rel.T_kc @ invert_pose(r.T_kc),
                                                float(np.hypot(s1[0], s2[0])), float(np.hypot(s1[1], s2[1]))))
-            self._edges.add((min(kf.id, old.id), max(kf.id, old.id)))
+            self._edges.add(_pair(kf.id, old.id))
             self.graph.update()
             self.timings["graph"] += time.perf_counter() - t
         self.stats["keyframe_reuses"] += 1
@@ -929,6 +929,11 @@ class Frontend:
             kf_poses=np.array([kf_poses[k] for k in kids]).reshape(-1, 4, 4),
             gt_poses=[g if h else None for g, h in zip(gts, recs["has_gt"])],
         )
+
+
+def _pair(i: int, j: int) -> tuple[int, int]:
+    """The key of an unordered keyframe pair in ``Frontend._edges``."""
+    return (i, j) if i < j else (j, i)
 
 
 def drive(frontend: Frontend, frames, on_result: Callable[[FrameResult], None] | None = None) -> VOTrajectory:
