@@ -779,8 +779,10 @@ class Frontend:
         if self.loop_detector is None:
             return
         for lc in self.loop_detector.propose(kf.id, kf.frame, kf.feats) or []:
-            if lc.kf_i in self.graph and lc.kf_j in self.graph:
+            # A pair already joined (odometry edge, reuse or earlier loop) would count its evidence twice.
+            if lc.kf_i in self.graph and lc.kf_j in self.graph and _pair(lc.kf_i, lc.kf_j) not in self._edges:
                 self.graph.add_loop(lc)
+                self._edges.add(_pair(lc.kf_i, lc.kf_j))
                 self.stats["loop_closures"] += 1
 
     def _mono_structure(self, ref: _Keyframe, frame: Frame, rel: _Relative) -> tuple[np.ndarray, np.ndarray]:

@@ -123,3 +123,35 @@ def test_loop_detector_hook(frames):
     tr = drive(fe, frames[:30])
     assert loops.calls == tr.kf_ids  # every keyframe is offered, in order
     assert fe.stats["loop_closures"] == (1 if len(tr.kf_ids) >= 3 else 0) and fe.graph.num_loops == fe.stats["loop_closures"]
+
+
+class RepeatingLoops:
+    """Proposes, at every keyframe, a constraint to the keyframe before it (already joined by odometry) and, twice,
+    one to the first keyframe: only the first of those may become a factor."""
+
+    def __init__(self):
+        self.kfs: list[tuple[int, np.ndarray]] = []
+
+    def propose(self, kf_id, frame, feats):
+        self.kfs.append((kf_id, frame.gt_pose))
+        out = []
+        if len(self.kfs) >= 2:
+            (i, gi) = self.kfs[-2]
+            out.append(LoopConstraint(i, kf_id, invert_pose(gi) @ frame.gt_pose, 0.01, 0.01, inliers=100))
+        if len(self.kfs) >= 3:
+            (i, gi) = self.kfs[0]
+            out += [LoopConstraint(i, kf_id, invert_pose(gi) @ frame.gt_pose, 0.01, 0.01, inliers=100)] * 2
+        return out
+
+
+def test_loop_detector_pairs_already_joined_are_not_added_twice(frames):
+    loops = RepeatingLoops()
+    # Keyframes every few frames, so there are enough of them, and no reuse (its factors would be edges too).
+    cfg = FrontendConfig(kf_translation_ratio=0.01, reuse_keyframes=False)
+    fe = Frontend(create_matcher("sift"), cfg, loop_detector=loops)
+    tr = drive(fe, frames[:30])
+    assert len(tr.kf_ids) >= 3
+    graph = fe.graph._all  # every factor added to the pose graph
+    pairs = [tuple(sorted(graph.at(i).keys())) for i in range(graph.size()) if graph.at(i).size() == 2]
+    assert len(pairs) == len(set(pairs))  # no keyframe pair carries two factors
+    assert 1 <= fe.stats["loop_closures"] == fe.graph.num_loops <= len(tr.kf_ids) - 2
