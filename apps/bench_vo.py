@@ -334,8 +334,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    try:
-        sys.exit(main())
-    except DmVoError as e:
-        print(f"error: {e}", file=sys.stderr)
-        sys.exit(1)
+    from apps.user_errors import report_user_errors
+
+    sys.exit(report_user_errors("bench_vo", main))

@@ -36,7 +36,6 @@ import numpy as np
 
 from dm_vo.atomic import atomic_dir, atomic_path
 from dm_vo.errors import DmVoError
-from matcher.errors import MatcherError
 
 IMAGE_EXT = {".jpg", ".jpeg", ".png", ".bmp", ".ppm", ".pgm", ".tif", ".tiff"}
 EXCLUDED = ("scannet_pairs", "tum_", "kapture")  # evaluation sets: never training material
@@ -407,21 +406,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--viz", metavar="DIR", help="also write sample pictures and valid-token statistics to DIR")
     ap.add_argument("--viz-only", action="store_true", help="skip building; only --viz from the existing --out")
     args = ap.parse_args(argv)
-    try:
-        import torch
+    from apps.user_errors import report_user_errors
 
-        torch.set_num_threads(max(1, args.threads))
-        cfg = BuildConfig(max_side=args.max_side, top_k=args.top_k, lg_top_k=args.lg_top_k,
-                          min_inliers=args.min_inliers, prefilter_min=args.prefilter_min, sift=not args.no_sift,
-                          device=args.device)
-        idx = None if args.viz_only else build(Path(args.photos), Path(args.out), cfg, args.sets, args.limit)
-        stats = report(Path(args.out), Path(args.photos), Path(args.viz)) if args.viz else None
-    except DmVoError as e:
-        print(f"build_teacher_pairs: error: {e}", file=sys.stderr)
-        return e.exit_code
-    except MatcherError as e:
-        print(f"build_teacher_pairs: error: {e}", file=sys.stderr)
-        return 1
+    return report_user_errors("build_teacher_pairs", lambda: _run(args))
+
+
+def _run(args: argparse.Namespace) -> int:
+    import torch
+
+    torch.set_num_threads(max(1, args.threads))
+    cfg = BuildConfig(max_side=args.max_side, top_k=args.top_k, lg_top_k=args.lg_top_k,
+                      min_inliers=args.min_inliers, prefilter_min=args.prefilter_min, sift=not args.no_sift,
+                      device=args.device)
+    idx = None if args.viz_only else build(Path(args.photos), Path(args.out), cfg, args.sets, args.limit)
+    stats = report(Path(args.out), Path(args.photos), Path(args.viz)) if args.viz else None
     if stats:
         print(f"valid tokens per sample (A→B): mean {stats['valid01_mean']:.1%}, median {stats['valid01_median']:.1%}, "
               f"p10 {stats['valid01_p10']:.1%}, p90 {stats['valid01_p90']:.1%}; intensity corr A(token)~B(warp) median "

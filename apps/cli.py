@@ -27,27 +27,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from dm_vo.errors import DmVoError
-    from matcher.errors import MatcherError
+    from apps.user_errors import report_user_errors
 
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
-    try:
-        return int(args.func(args) or 0)
-    except DmVoError as e:
-        print(f"dm-vo {args.command}: error: {e}", file=sys.stderr)
-        return e.exit_code
-    except MatcherError as e:
-        print(f"dm-vo {args.command}: error: {e}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print(f"dm-vo {args.command}: interrupted", file=sys.stderr)
-        return 130
-    except BrokenPipeError:
-        return 0
+    return report_user_errors(f"dm-vo {args.command}", lambda: args.func(args))
 
 
 if __name__ == "__main__":

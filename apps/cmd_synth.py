@@ -129,14 +129,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="dm-vo")
     register(parser.add_subparsers(dest="command"))
     args = parser.parse_args(["synth", *(sys.argv[1:] if argv is None else argv)])
-    try:
-        return int(args.func(args) or 0)
-    except DmVoError as e:
-        print(f"dm-vo synth: error: {e}", file=sys.stderr)
-        return e.exit_code
-    except KeyboardInterrupt:
-        print("dm-vo synth: interrupted", file=sys.stderr)
-        return 130
+    from apps.user_errors import report_user_errors
+
+    return report_user_errors("dm-vo synth", lambda: args.func(args))
 
 
 if __name__ == "__main__":

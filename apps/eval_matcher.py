@@ -177,47 +177,48 @@ def main(argv: list[str] | None = None) -> int:
 
     import torch
 
-    from dm_vo.errors import DmVoError
-    from matcher.errors import MatcherError
-
     torch.set_num_threads(args.threads)
-    try:
-        matchers: dict = {}
-        if args.checkpoint:
-            from matcher.train.export import load_any
+    from apps.user_errors import report_user_errors
 
-            model = load_any(args.checkpoint)
-            W, H = (int(v) for v in args.size.lower().split("x"))
-            matchers["deepmatcher"] = DeepMatcherEval(model, (W, H))
-        if not args.no_baselines:
-            from dm_vo.matchers import create_matcher
+    return report_user_errors("eval_matcher", lambda: _run(args))
 
-            matchers["sift"] = create_matcher("sift", n_features=4000, ratio=0.8)
-            matchers["orb"] = create_matcher("orb", n_features=4000)
-            if not args.no_xfeat:
-                try:
-                    matchers["xfeat+lighterglue"] = create_matcher("xfeat")
-                except DmVoError as e:
-                    print(f"xfeat skipped: {e}", file=sys.stderr)
-        if not matchers:
-            raise DmVoError("nothing to evaluate; pass --checkpoint or drop --no-baselines")
-        results: dict = {}
-        pdir = Path(args.pairs_dir)
-        results["scannet15"] = run_set("scannet15", matchers, pdir / "scannet_sample_pairs_with_gt.txt", pdir / "images", (640, 480))
-        if args.tum:  # real sets first, at the network size; the synthetic set then runs at its native size
-            gaps = [int(g) for g in args.tum_gaps.split(",") if g.strip()]
-            with tempfile.TemporaryDirectory() as td:
-                pf, images = tum_pairs_file(Path(args.tum), gaps, Path(td))
-                results["tum_fr2_desk"] = run_set("tum_fr2_desk", matchers, pf, images, (640, 480))
-        if args.synth:
-            with tempfile.TemporaryDirectory() as td:
-                pf, root = synth_pairs_file(Path(args.synth), args.synth_pairs, Path(td))
-                if "deepmatcher" in matchers:
-                    matchers["deepmatcher"].size = None  # synthetic frames at their native size
-                results["synth_val"] = run_set("synth_val", matchers, pf, root, None)
-    except (DmVoError, MatcherError) as e:
-        print(f"eval_matcher: error: {e}", file=sys.stderr)
-        return 1
+
+def _run(args: argparse.Namespace) -> int:
+    from dm_vo.errors import DmVoError
+
+    matchers: dict = {}
+    if args.checkpoint:
+        from matcher.train.export import load_any
+
+        model = load_any(args.checkpoint)
+        W, H = (int(v) for v in args.size.lower().split("x"))
+        matchers["deepmatcher"] = DeepMatcherEval(model, (W, H))
+    if not args.no_baselines:
+        from dm_vo.matchers import create_matcher
+
+        matchers["sift"] = create_matcher("sift", n_features=4000, ratio=0.8)
+        matchers["orb"] = create_matcher("orb", n_features=4000)
+        if not args.no_xfeat:
+            try:
+                matchers["xfeat+lighterglue"] = create_matcher("xfeat")
+            except DmVoError as e:
+                print(f"xfeat skipped: {e}", file=sys.stderr)
+    if not matchers:
+        raise DmVoError("nothing to evaluate; pass --checkpoint or drop --no-baselines")
+    results: dict = {}
+    pdir = Path(args.pairs_dir)
+    results["scannet15"] = run_set("scannet15", matchers, pdir / "scannet_sample_pairs_with_gt.txt", pdir / "images", (640, 480))
+    if args.tum:  # real sets first, at the network size; the synthetic set then runs at its native size
+        gaps = [int(g) for g in args.tum_gaps.split(",") if g.strip()]
+        with tempfile.TemporaryDirectory() as td:
+            pf, images = tum_pairs_file(Path(args.tum), gaps, Path(td))
+            results["tum_fr2_desk"] = run_set("tum_fr2_desk", matchers, pf, images, (640, 480))
+    if args.synth:
+        with tempfile.TemporaryDirectory() as td:
+            pf, root = synth_pairs_file(Path(args.synth), args.synth_pairs, Path(td))
+            if "deepmatcher" in matchers:
+                matchers["deepmatcher"].size = None  # synthetic frames at their native size
+            results["synth_val"] = run_set("synth_val", matchers, pf, root, None)
     md = table(results)
     print(md)
     if args.out:

@@ -113,9 +113,6 @@ def eval_sevenscenes(root: Path, matcher, cfg, workdir: Path) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from dm_vo.matchers import create_matcher
-    from dm_vo.reloc.localizer import LocalizerConfig
-
     p = argparse.ArgumentParser(prog="python -m apps.eval_reloc", description=__doc__.split("\n\n")[0])
     p.add_argument("--synthetic", action="store_true", help="run the synthetic held-out-frame protocol")
     p.add_argument("--seeds", default="0,1,2", help="synthetic sequence seeds (default 0,1,2)")
@@ -127,35 +124,40 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--matcher", default=None, help="matcher (default: sift)")
     p.add_argument("--json", default=None, help="write the results here as JSON")
     args = p.parse_args(argv)
-    try:
-        cfg = LocalizerConfig()
-        if args.matcher:
-            cfg = dataclasses.replace(cfg, matcher=args.matcher)
-        matcher = create_matcher(cfg.matcher)
-        if not args.synthetic and not args.sevenscenes:
-            args.synthetic = True
-        results: dict = {"matcher": cfg.matcher, "thresholds": [list(t) for t in THRESHOLDS]}
-        with tempfile.TemporaryDirectory(prefix="dmvo-eval-reloc-") as tmp:
-            if args.synthetic:
-                w, h = (int(v) for v in args.size.lower().split("x"))
-                seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
-                results["synthetic"] = eval_synthetic(seeds, args.frames, (w, h), args.effects, matcher, cfg, Path(tmp))
-                results["synthetic_setup"] = {"seeds": seeds, "frames": args.frames, "size": [w, h], "effects": args.effects}
-            if args.sevenscenes:
-                root = Path(args.sevenscenes) if args.sevenscenes != "auto" else (
-                    Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kapture" / "7scenes" / "microsoft" / "stairs")
-                if not root.is_dir():
-                    raise DmVoError(f"{root}: no 7-Scenes data here; pass --sevenscenes PATH")
-                results["7scenes"] = eval_sevenscenes(root, matcher, cfg, Path(tmp))
-        _print(results)
-        if args.json:
-            from dm_vo.atomic import write_text_atomic
+    from apps.user_errors import report_user_errors
 
-            write_text_atomic(args.json, json.dumps(results, indent=2) + "\n")
-        return 0
-    except DmVoError as e:
-        print(f"eval_reloc: error: {e}", file=sys.stderr)
-        return e.exit_code
+    return report_user_errors("eval_reloc", lambda: _run(args))
+
+
+def _run(args: argparse.Namespace) -> int:
+    from dm_vo.matchers import create_matcher
+    from dm_vo.reloc.localizer import LocalizerConfig
+
+    cfg = LocalizerConfig()
+    if args.matcher:
+        cfg = dataclasses.replace(cfg, matcher=args.matcher)
+    matcher = create_matcher(cfg.matcher)
+    if not args.synthetic and not args.sevenscenes:
+        args.synthetic = True
+    results: dict = {"matcher": cfg.matcher, "thresholds": [list(t) for t in THRESHOLDS]}
+    with tempfile.TemporaryDirectory(prefix="dmvo-eval-reloc-") as tmp:
+        if args.synthetic:
+            w, h = (int(v) for v in args.size.lower().split("x"))
+            seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
+            results["synthetic"] = eval_synthetic(seeds, args.frames, (w, h), args.effects, matcher, cfg, Path(tmp))
+            results["synthetic_setup"] = {"seeds": seeds, "frames": args.frames, "size": [w, h], "effects": args.effects}
+        if args.sevenscenes:
+            root = Path(args.sevenscenes) if args.sevenscenes != "auto" else (
+                Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kapture" / "7scenes" / "microsoft" / "stairs")
+            if not root.is_dir():
+                raise DmVoError(f"{root}: no 7-Scenes data here; pass --sevenscenes PATH")
+            results["7scenes"] = eval_sevenscenes(root, matcher, cfg, Path(tmp))
+    _print(results)
+    if args.json:
+        from dm_vo.atomic import write_text_atomic
+
+        write_text_atomic(args.json, json.dumps(results, indent=2) + "\n")
+    return 0
 
 
 def _print(results: dict) -> None:

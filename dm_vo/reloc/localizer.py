@@ -250,7 +250,6 @@ class Localizer:
 
     def localize(self, image: np.ndarray, intrinsics: Intrinsics | None = None) -> LocalizationResult:
         """Pose of the camera that took ``image`` (uint8 gray/BGR) in the map frame, or a reason why not."""
-        cfg = self.cfg
         if image is None or image.size == 0 or image.ndim not in (2, 3):
             raise DmVoError("query: not an image (empty or wrong shape); pass a colour or grayscale image")
         h, w = image.shape[:2]
