@@ -274,7 +274,8 @@ class Frontend:
         self.stats = {"frames": 0, "tracked": 0, "skipped": 0, "lost_frames": 0, "tracking_losses": 0,
                       "segments": 0, "reconnections": 0, "loop_closures": 0, "rotation_only": 0,
                       "relocalizations": 0, "keyframe_reuses": 0}
-        self._edges: set[tuple[int, int]] = set()  # keyframe pairs joined by a factor (unordered)
+        self._edges: set[tuple[int, int]] = set()  # keyframe pairs joined by an odometry or reuse factor (unordered)
+        self._loop_pairs: set[tuple[int, int]] = set()  # keyframe pairs joined by a loop-detector factor
         self.timings = {"matcher": 0.0, "geometry": 0.0, "graph": 0.0}
 
     # ----- per-frame entry point -------------------------------------------------------------------
@@ -779,10 +780,14 @@ class Frontend:
         if self.loop_detector is None:
             return
         for lc in self.loop_detector.propose(kf.id, kf.frame, kf.feats) or []:
-            # A pair already joined (odometry edge, reuse or earlier loop) would count its evidence twice.
-            if lc.kf_i in self.graph and lc.kf_j in self.graph and _pair(lc.kf_i, lc.kf_j) not in self._edges:
+            # A pair already joined (odometry edge, reuse or an earlier loop) would count its evidence twice. The
+            # detector's pairs are not in _edges: a later keyframe reuse of the same pair still adds its factor,
+            # which is much tighter (two tracked relative poses; 0.4 mm against 9 mm on the seed-11 loop, where
+            # letting the detector's factor stand in for it raised the ATE from 13.9 to 20.0 mm).
+            key = _pair(lc.kf_i, lc.kf_j)
+            if lc.kf_i in self.graph and lc.kf_j in self.graph and key not in self._edges and key not in self._loop_pairs:
                 self.graph.add_loop(lc)
-                self._edges.add(_pair(lc.kf_i, lc.kf_j))
+                self._loop_pairs.add(key)
                 self.stats["loop_closures"] += 1
 
     def _mono_structure(self, ref: _Keyframe, frame: Frame, rel: _Relative) -> tuple[np.ndarray, np.ndarray]:
