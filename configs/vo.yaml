@@ -20,8 +20,8 @@
 # graph: GTSAM pose graph (robust kernels huber|cauchy|none, iSAM2 extra updates, final batch, sigma floors,
 #   loop chi2 consistency check of the final batch).
 # rerun: recording.rrd content (trajectory and keyframes logged as segment entities of strip_segment_points,
-#   so each frame re-logs at most one segment; image_every N: the rerun SDK keeps ~4 KB per logged image until
-#   the recording closes, so raise it for very long runs). map: map.db content. loop_closure: optional loop detector (dm_vo.reloc).
+#   so each frame re-logs at most one segment; image_every N: the recording's RSS grows ~2-4 MB per 1000 logged
+#   images, so raise it for very long runs; docs/vo.md "Performance"). map: map.db content. loop_closure: optional loop detector (dm_vo.reloc).
 matcher: sift
 matcher_options: {}
 frontend:
