@@ -117,6 +117,33 @@ def test_estimate_relative_pose_exact_points():
     assert estimate_relative_pose(k0[:4], k1[:4], Kx, Kx) is None
 
 
+def test_estimate_relative_pose_survives_the_5_point_solver_assertion(monkeypatch):
+    """OpenCV 5.1 can assert in solvePoly on a degenerate RANSAC sample: the pair is retried, then failed."""
+    import cv2
+
+    import dm_vo.eval.pose_auc as pa
+
+    rng = np.random.default_rng(1)
+    X0 = np.c_[rng.uniform(-2, 2, (100, 2)), rng.uniform(2, 6, 100)]
+    X1 = X0 + [0.3, 0.0, 0.0]
+    k0, k1 = X0[:, :2] / X0[:, 2:] * 500 + 320, X1[:, :2] / X1[:, 2:] * 500 + 320
+    Kx = np.array([[500.0, 0, 320], [0, 500.0, 320], [0, 0, 1]])
+    real, calls = cv2.findEssentialMat, []
+
+    def flaky(*a, fail=1, **k):
+        calls.append(1)
+        if len(calls) <= fail:
+            raise cv2.error("solvePoly: std::abs(coeffs[n].re) + std::abs(coeffs[n].im) > DBL_EPSILON")
+        return real(*a, **k)
+
+    monkeypatch.setattr(pa.cv2, "findEssentialMat", flaky)
+    est = estimate_relative_pose(k0, k1, Kx, Kx)
+    assert est is not None and len(calls) == 2
+    calls.clear()
+    monkeypatch.setattr(pa.cv2, "findEssentialMat", lambda *a, **k: flaky(*a, fail=99, **k))
+    assert estimate_relative_pose(k0, k1, Kx, Kx) is None and len(calls) == pa._RANSAC_TRIES
+
+
 @pytest.mark.parametrize("name", ["sift", "orb"])
 def test_evaluate_pairs_synthetic(tmp_path, name):
     pf, images, Ts = write_pairs(tmp_path, 3)

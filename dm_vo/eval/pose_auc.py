@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 _trapezoid = getattr(np, "trapezoid", None) or np.trapz  # numpy < 2 names it trapz
+_RANSAC_TRIES = 3
 
 
 @dataclass
@@ -44,7 +45,16 @@ def estimate_relative_pose(kpts0: np.ndarray, kpts1: np.ndarray, K0: np.ndarray,
     norm_thresh = thresh_px / f_mean
     n0 = normalize_keypoints(kpts0, K0)
     n1 = normalize_keypoints(kpts1, K1)
-    E, mask = cv2.findEssentialMat(n0, n1, np.eye(3), threshold=norm_thresh, prob=conf, method=cv2.RANSAC)
+    # OpenCV 5.1's 5-point solver can assert on a degenerate sample; RANSAC then draws new samples on a retry
+    # (OpenCV's RNG has moved on, so the retry is as deterministic as the first call). Still failing: a failed pair.
+    for _ in range(_RANSAC_TRIES):
+        try:
+            E, mask = cv2.findEssentialMat(n0, n1, np.eye(3), threshold=norm_thresh, prob=conf, method=cv2.RANSAC)
+            break
+        except cv2.error:
+            continue
+    else:
+        return None
     if E is None or mask is None:
         return None
     best, best_n = None, 0
