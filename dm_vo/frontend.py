@@ -468,15 +468,16 @@ class Frontend:
         known = z > 0
         if known.sum() < max(self.pnp_cfg.min_inliers, self.cfg.min_track_inliers):
             return None
-        X3 = backproject(normalize_points(m.kpts0[known], kf.frame.intrinsics), z[known])
+        x0 = normalize_points(m.kpts0[known], kf.frame.intrinsics)
+        X3 = backproject(x0, z[known])
         pnp = solve_pnp(X3, m.kpts1[known], frame.intrinsics, self.pnp_cfg if tv is not None else self._direct_pnp_cfg)
         if not pnp.ok or pnp.num_inliers < self.cfg.min_track_inliers:
             return None
         inl = np.zeros(len(m), bool)
         inl[np.flatnonzero(known)[pnp.inliers]] = True
         if tv is None:
-            par = compensated_parallax_deg(pnp.R, normalize_points(m.kpts0[inl], kf.frame.intrinsics),
-                                           normalize_points(m.kpts1[inl], frame.intrinsics))
+            par = compensated_parallax_deg(pnp.R, x0[pnp.inliers],
+                                           normalize_points(m.kpts1[known][pnp.inliers], frame.intrinsics))
             tn = float(np.linalg.norm(pnp.t))
             tv = TwoViewResult(True, pnp.R, pnp.t / tn if tn > 0 else np.zeros(3), inl, "pnp",
                                float(np.median(par)), pnp.rms_px, reason="metric PnP (no essential matrix)")
@@ -939,7 +940,7 @@ class Frontend:
 
 
 def _pair(i: int, j: int) -> tuple[int, int]:
-    """The key of an unordered keyframe pair in ``Frontend._edges``."""
+    """The key of an unordered keyframe pair in ``Frontend._edges`` and ``Frontend._loop_pairs``."""
     return (i, j) if i < j else (j, i)
 
 

@@ -49,6 +49,7 @@ def test_state_round_trip_and_training_weights():
     assert other.updates == 1 and torch.equal(other.module[0].weight, ema.module[0].weight)
     ck = {"model": net.state_dict(), "ema": ema.state_dict()}
     assert training_weights(ck) is ck["ema"]["weights"]
-    assert training_weights({"model": net.state_dict(), "ema": None}) is not None
+    raw = {"model": net.state_dict(), "ema": None}
+    assert training_weights(raw) is raw["model"]
     with pytest.raises(ValueError):
         ModelEMA(net, 1.0)
