@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 from pathlib import Path
 
@@ -55,6 +56,8 @@ def register(subparsers) -> None:
     q.add_argument("--depth", action="store_true", help="use depth PNGs beside the images for the matching score")
     q.add_argument("--depth-dir", help="directory of depth PNGs (implies --depth)")
     q.add_argument("--max-pairs", type=int, help="evaluate only the first N pairs")
+    q.add_argument("--ransac-seeds", type=int, default=1,
+                   help="also estimate each pose from N shuffles of the matches and report the mean AUC (default 1)")
     q.add_argument("--out", help="directory for results.json, auc_curve.png and visualisations")
     q.add_argument("--viz", type=int, default=0, metavar="N", help="draw matches of the first N pairs (needs --out)")
     q.set_defaults(func=_cmd_pairs)
@@ -183,14 +186,20 @@ def _cmd_pairs(args) -> int:
                 write_bytes_atomic(out / "viz" / name, buf.tobytes())
 
     res = evaluate_pairs(matcher, args.pairs, args.images, resize=tuple(args.resize), ransac_thresh_px=args.ransac_px,
-                         depth_dir=args.depth_dir, use_depth=args.depth, max_pairs=args.max_pairs, on_pair=on_pair)
+                         depth_dir=args.depth_dir, use_depth=args.depth, max_pairs=args.max_pairs, on_pair=on_pair,
+                         ransac_seeds=args.ransac_seeds)
     print(format_table(res["summary"], args.matcher))
+    if "auc_seed_mean" in res["summary"]:
+        mu, sd = res["summary"]["auc_seed_mean"], res["summary"]["auc_seed_std"]
+        print(f"mean over {args.ransac_seeds} RANSAC seeds: AUC@5/10/20 "
+              + " / ".join(f"{mu[k]:.2f} ± {sd[k]:.2f}" for k in ("@5", "@10", "@20")))
     if res["summary"]["matching_score"] is None:
         print("(matching score needs depth: --depth / --depth-dir; precision is epipolar, < 5e-4 normalised)")
     if out is not None:
         from dm_vo.viz.plots import plot_auc_curves
 
         payload = {k: v for k, v in res.items() if k != "errors"}
+        payload["errors_by_seed"] = [[e if math.isfinite(e) else None for e in row] for row in res["errors_by_seed"]]
         write_text_atomic(out / "results.json", json.dumps(payload, indent=2))
         plot_auc_curves(out / "auc_curve.png", {args.matcher: res["errors"]})
         print(f"wrote {out}/results.json and {out}/auc_curve.png")

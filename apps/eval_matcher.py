@@ -9,6 +9,10 @@ error = max(R angle, t-direction angle)) in the same run, on
 - real consecutive frames: TUM RGB-D fr2/desk (``../shared/data/tum_fr2_desk``, 10 Hz, ground truth), pairs
   (i, i+g) for the gaps in ``--tum-gaps``, undistorted with the published fr2 calibration, when ``--tum`` is given.
 
+Each set then gets a paired cluster bootstrap of DeepMatcher's AUC minus each baseline's (``dm_vo.eval.bootstrap``;
+pairs grouped by first frame, or by scene for the synthetic set): a few dozen correlated pairs cannot separate
+matchers a point or two apart, and the interval says how far apart they are. The JSON keeps per-pair errors.
+
 Usage::
 
     python -m apps.eval_matcher --checkpoint runs/cpu/best.pt [--size 640x480] [--synth work_data/synth/val]
@@ -19,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import tempfile
 import time
@@ -133,29 +138,78 @@ def tum_pairs_file(root: Path, gaps: list[int], tmpdir: Path, K: np.ndarray = TU
     return pf, images
 
 
-def run_set(name: str, matchers: dict, pairs: Path, images: Path, resize) -> dict:
+def _json_errors(errors) -> list:
+    """Pose errors for the JSON: a failed pair (inf) becomes null, to keep the file strict JSON."""
+    return [float(e) if math.isfinite(e) else None for e in errors]
+
+
+def run_set(name: str, matchers: dict, pairs: Path, images: Path, resize, ransac_seeds: int = 1) -> dict:
     from dm_vo.eval.pairs import evaluate_pairs
 
     out = {}
     for mname, m in matchers.items():
         t = time.time()
-        res = evaluate_pairs(m, pairs, images, resize=resize, progress=sys.stderr.isatty())
+        res = evaluate_pairs(m, pairs, images, resize=resize, progress=sys.stderr.isatty(), ransac_seeds=ransac_seeds)
         s = res["summary"]
         s["wall_s"] = time.time() - t
+        s["pair_names"] = [[d["name0"], d["name1"]] for d in res["pairs"]]
+        s["errors"] = _json_errors(res["errors"])  # per pair (seed 0), for the paired bootstrap
+        s["errors_by_seed"] = [_json_errors(e) for e in res["errors_by_seed"]]
         out[mname] = s
         a = s["auc"]
-        print(f"[{name}] {mname:12s} AUC@5/10/20 {a['@5']:6.2f} {a['@10']:6.2f} {a['@20']:6.2f}  "
-              f"precision {s['precision']:5.1f}%  matches {s['mean_matches']:6.0f}  ({s['wall_s']:.0f} s)", flush=True)
+        line = (f"[{name}] {mname:12s} AUC@5/10/20 {a['@5']:6.2f} {a['@10']:6.2f} {a['@20']:6.2f}  "
+                f"precision {s['precision']:5.1f}%  matches {s['mean_matches']:6.0f}  ({s['wall_s']:.0f} s)")
+        if "auc_seed_mean" in s:
+            mu, sd = s["auc_seed_mean"], s["auc_seed_std"]
+            line += "  seed mean " + " ".join(f"{mu[k]:.1f}±{sd[k]:.1f}" for k in ("@5", "@10", "@20"))
+        print(line, flush=True)
+    return out
+
+
+def pair_cluster(name0: str) -> str:
+    """Bootstrap cluster of a pair: its scene directory when names have one (synthetic), else its first frame."""
+    return name0.split("/", 1)[0] if "/" in name0 else name0
+
+
+def _errors_array(summary: dict) -> np.ndarray:
+    """[seeds, pairs] pose errors of one matcher's summary (null = failed = inf); seed 0 alone without seeds."""
+    rows = summary.get("errors_by_seed") or [summary["errors"]]
+    return np.array([[math.inf if e is None else e for e in row] for row in rows], dtype=np.float64)
+
+
+def compare_to_baselines(results: dict, n_resamples: int = 2000, ref: str = "deepmatcher") -> dict:
+    """Paired cluster bootstrap of ``ref``'s AUC minus each other matcher's, per set (``dm_vo.eval.bootstrap``)."""
+    from dm_vo.eval.bootstrap import paired_auc_bootstrap
+
+    out: dict = {}
+    for set_name, per in results.items():
+        if ref not in per or "errors" not in per[ref]:
+            continue
+        a = per[ref]
+        clusters = [pair_cluster(n0) for n0, _ in a["pair_names"]]
+        for other, b in per.items():
+            if other == ref or "errors" not in b:
+                continue
+            if b["pair_names"] != a["pair_names"]:
+                raise ValueError(f"{set_name}: {ref} and {other} were run on different pairs")
+            ea, eb = (_errors_array(m) for m in (a, b))
+            out.setdefault(set_name, {})[other] = paired_auc_bootstrap(ea, eb, clusters, n_resamples=n_resamples)
     return out
 
 
 def table(results: dict) -> str:
-    lines = ["| set | matcher | AUC@5 | AUC@10 | AUC@20 | epipolar precision % | matches/pair |", "|---|---|---|---|---|---|---|"]
+    """Markdown table; with several RANSAC seeds a column of the seed-mean AUC@5/10/20 ± its std over seeds."""
+    seeded = any("auc_seed_mean" in s for per in results.values() for s in per.values())
+    head = "| set | matcher | AUC@5 | AUC@10 | AUC@20 |" + (" seed mean AUC@5 / 10 / 20 |" if seeded else "")
+    lines = [head + " epipolar precision % | matches/pair |", "|---" * (7 + seeded) + "|"]
     for set_name, per in results.items():
         for m, s in per.items():
             a = s["auc"]
-            lines.append(f"| {set_name} | {m} | {a['@5']:.1f} | {a['@10']:.1f} | {a['@20']:.1f} | "
-                         f"{s['precision']:.1f} | {s['mean_matches']:.0f} |")
+            row = f"| {set_name} | {m} | {a['@5']:.1f} | {a['@10']:.1f} | {a['@20']:.1f} |"
+            if seeded:
+                mu, sd = s.get("auc_seed_mean"), s.get("auc_seed_std")
+                row += (" " + " / ".join(f"{mu[k]:.1f}±{sd[k]:.1f}" for k in ("@5", "@10", "@20")) + " |") if mu else " |"
+            lines.append(row + f" {s['precision']:.1f} | {s['mean_matches']:.0f} |")
     return "\n".join(lines)
 
 
@@ -171,6 +225,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tum-gaps", default="1,3,6", help="frame gaps of the TUM pairs (default 1,3,6 = 0.1/0.3/0.6 s)")
     ap.add_argument("--no-baselines", action="store_true", help="DeepMatcher only")
     ap.add_argument("--no-xfeat", action="store_true", help="skip XFeat+LighterGlue")
+    ap.add_argument("--bootstrap", type=int, default=2000,
+                    help="paired cluster-bootstrap resamples of DeepMatcher's AUC lead over each baseline (0 = off)")
+    ap.add_argument("--ransac-seeds", type=int, default=10,
+                    help="estimate each pair's pose under this many RANSAC seeds; reports the mean AUC and feeds the "
+                         "bootstrap (the AUC columns stay seed 0, the protocol's single draw)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--out", default=None, help="write the results as JSON (and a .md table beside it)")
     args = ap.parse_args(argv)
@@ -207,24 +266,32 @@ def _run(args: argparse.Namespace) -> int:
         raise DmVoError("nothing to evaluate; pass --checkpoint or drop --no-baselines")
     results: dict = {}
     pdir = Path(args.pairs_dir)
-    results["scannet15"] = run_set("scannet15", matchers, pdir / "scannet_sample_pairs_with_gt.txt", pdir / "images", (640, 480))
+    results["scannet15"] = run_set("scannet15", matchers, pdir / "scannet_sample_pairs_with_gt.txt", pdir / "images",
+                                   (640, 480), args.ransac_seeds)
     if args.tum:  # real sets first, at the network size; the synthetic set then runs at its native size
         gaps = [int(g) for g in args.tum_gaps.split(",") if g.strip()]
         with tempfile.TemporaryDirectory() as td:
             pf, images = tum_pairs_file(Path(args.tum), gaps, Path(td))
-            results["tum_fr2_desk"] = run_set("tum_fr2_desk", matchers, pf, images, (640, 480))
+            results["tum_fr2_desk"] = run_set("tum_fr2_desk", matchers, pf, images, (640, 480), args.ransac_seeds)
     if args.synth:
         with tempfile.TemporaryDirectory() as td:
             pf, root = synth_pairs_file(Path(args.synth), args.synth_pairs, Path(td))
             if "deepmatcher" in matchers:
                 matchers["deepmatcher"].size = None  # synthetic frames at their native size
-            results["synth_val"] = run_set("synth_val", matchers, pf, root, None)
+            results["synth_val"] = run_set("synth_val", matchers, pf, root, None, args.ransac_seeds)
     md = table(results)
+    comparison = compare_to_baselines(results, n_resamples=args.bootstrap) if args.bootstrap > 0 else {}
+    if comparison:
+        from dm_vo.eval.bootstrap import format_bootstrap
+
+        md += "\n\nPaired cluster bootstrap of the AUC difference (percent points):\n\n" + "\n".join(
+            f"- {set_name}: {format_bootstrap('deepmatcher', other, boot)}"
+            for set_name, per in comparison.items() for other, boot in per.items())
     print(md)
     if args.out:
         from dm_vo.atomic import write_text_atomic
 
-        meta = {"checkpoint": args.checkpoint, "size": args.size, "results": results}
+        meta = {"checkpoint": args.checkpoint, "size": args.size, "results": results, "bootstrap": comparison}
         write_text_atomic(args.out, json.dumps(meta, indent=2, default=float))
         write_text_atomic(Path(args.out).with_suffix(".md"), md + "\n")
     return 0

@@ -69,11 +69,12 @@ def test_eval_pairs_cli(tmp_path, capsys):
     pf, images, _ = write_pairs(tmp_path, 2)
     out = tmp_path / "res"
     assert main(["eval", "pairs", "--pairs", str(pf), "--images", str(images), "--matcher", "orb",
-                 "--matcher-option", "n_features=2000", "--out", str(out), "--viz", "1"]) == 0
+                 "--matcher-option", "n_features=2000", "--out", str(out), "--viz", "1", "--ransac-seeds", "3"]) == 0
     text = capsys.readouterr().out
-    assert "| orb | 2 |" in text and "AUC@5" in text
-    res = json.loads((out / "results.json").read_text())
+    assert "| orb | 2 |" in text and "AUC@5" in text and "mean over 3 RANSAC seeds" in text
+    res = json.loads((out / "results.json").read_text(), parse_constant=lambda c: pytest.fail(f"non-JSON {c}"))
     assert res["summary"]["num_pairs"] == 2 and len(res["pairs"]) == 2
+    assert len(res["errors_by_seed"]) == 3 and "@5" in res["summary"]["auc_seed_mean"]
     assert res["summary"]["auc"]["@20"] > 50
     assert (out / "auc_curve.png").stat().st_size > 1000
     rc = main(["eval", "pairs", "--pairs", str(pf), "--images", str(images), "--matcher", "nope"])

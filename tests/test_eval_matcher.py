@@ -37,3 +37,17 @@ def test_tum_pairs_have_gt_relative_poses(tmp_path: Path) -> None:
     last = specs[-1]
     assert np.allclose(last.T_0to1, invert_pose(poses[2]) @ poses[0], atol=1e-6)
     assert np.allclose(last.K0, K)
+
+
+def test_table_adds_the_seed_mean_column_only_with_several_seeds() -> None:
+    from apps.eval_matcher import table
+
+    base = {"auc": {"@5": 10.0, "@10": 20.0, "@20": 30.0}, "precision": 90.0, "mean_matches": 100.0}
+    plain = table({"tum": {"sift": base}})
+    assert "seed mean" not in plain and "| tum | sift | 10.0 | 20.0 | 30.0 | 90.0 | 100 |" in plain
+    seeded = {**base, "auc_seed_mean": {"@5": 11.0, "@10": 21.0, "@20": 31.0},
+              "auc_seed_std": {"@5": 1.5, "@10": 0.5, "@20": 0.25}}
+    rows = table({"tum": {"deepmatcher": seeded, "sift": base}}).splitlines()
+    assert "seed mean AUC@5 / 10 / 20" in rows[0] and rows[1].count("|---") == 8
+    assert "| 11.0±1.5 / 21.0±0.5 / 31.0±0.2 |" in rows[2]
+    assert rows[3].endswith("| 30.0 | | 90.0 | 100 |")

@@ -79,7 +79,7 @@ import json  # noqa: E402
 import pytest  # noqa: E402
 
 from dm_vo.errors import DmVoError  # noqa: E402
-from dm_vo.eval.pairs import evaluate_pairs, format_table, read_pairs_file  # noqa: E402
+from dm_vo.eval.pairs import evaluate_pairs, format_table, match_order, read_pairs_file  # noqa: E402
 from dm_vo.eval.pose_auc import epipolar_error, estimate_relative_pose, pose_auc, relative_pose_error  # noqa: E402
 from dm_vo.matchers import create_matcher  # noqa: E402
 
@@ -204,3 +204,45 @@ def test_scannet_sample_pairs_reference(shared_data, name, expected):
     a = res["summary"]["auc"]
     assert (round(a["@5"], 2), round(a["@10"], 2), round(a["@20"], 2)) == expected
     assert res["summary"]["num_pairs"] == 15
+
+
+def test_several_ransac_seeds_give_seed_mean_auc(tmp_path):
+    pf, images, _ = write_pairs(tmp_path, n_pairs=3)
+    res = evaluate_pairs(create_matcher("sift"), pf, images, resize=None, progress=False, ransac_seeds=4)
+    assert len(res["errors_by_seed"]) == 4 and all(len(e) == 3 for e in res["errors_by_seed"])
+    assert res["errors_by_seed"][0] == res["errors"]
+    one = evaluate_pairs(create_matcher("sift"), pf, images, resize=None, progress=False)
+    assert one["errors"] == res["errors"] and "auc_seed_mean" not in one["summary"]
+    expected = np.mean([pose_auc(e) for e in res["errors_by_seed"]], axis=0) * 100.0
+    mean = res["summary"]["auc_seed_mean"]
+    assert [mean["@5"], mean["@10"], mean["@20"]] == pytest.approx(list(expected))
+    assert all(v >= 0.0 for v in res["summary"]["auc_seed_std"].values())
+    assert res["config"]["ransac_seeds"] == 4
+
+
+def test_match_order_is_the_protocols_for_seed_0_and_a_fixed_shuffle_after():
+    assert np.array_equal(match_order(5, 3, 0), np.arange(5))
+    shuffled = match_order(50, 3, 1)
+    assert sorted(shuffled) == list(range(50)) and not np.array_equal(shuffled, np.arange(50))
+    assert np.array_equal(shuffled, match_order(50, 3, 1))
+    assert not np.array_equal(shuffled, match_order(50, 4, 1))
+
+
+def test_shuffled_matches_change_the_ransac_estimate():
+    """OpenCV ignores cv2.setRNGSeed for findEssentialMat; the order of the matches is what varies its samples."""
+    rng = np.random.default_rng(0)
+    X = rng.uniform([-1, -1, 4], [1, 1, 8], (300, 3))
+    R = Rotation.from_rotvec([0.02, 0.05, 0.01]).as_matrix()
+    x0 = X @ K.T
+    x1 = (X @ R.T + [0.1, 0.0, 0.02]) @ K.T
+    k0 = x0[:, :2] / x0[:, 2:] + rng.normal(0, 1.0, (300, 2))
+    k1 = x1[:, :2] / x1[:, 2:] + rng.normal(0, 1.0, (300, 2))
+    k0[:100] = rng.uniform([0, 0], [W, H], (100, 2))
+    cv2.setRNGSeed(1)
+    a = estimate_relative_pose(k0, k1, K, K, 0.5)
+    cv2.setRNGSeed(2)
+    b = estimate_relative_pose(k0, k1, K, K, 0.5)
+    assert np.array_equal(a.R, b.R)
+    order = match_order(300, 0, 1)
+    c = estimate_relative_pose(k0[order], k1[order], K, K, 0.5)
+    assert not np.allclose(a.R, c.R, atol=1e-9) or not np.allclose(a.t, c.t, atol=1e-9)

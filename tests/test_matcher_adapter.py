@@ -35,6 +35,18 @@ def test_adapter_matches_interface(ckpt):
     assert m.trained and m.preset == "deepmatcher-cpu"
 
 
+def test_adapter_resolution_option_sets_the_network_input(ckpt):
+    image = np.random.default_rng(1).integers(0, 256, (120, 160), dtype=np.uint8)
+    preset = create_matcher("deepmatcher", weights=str(ckpt), precision="fp32")
+    larger = create_matcher("deepmatcher", weights=str(ckpt), precision="fp32", resolution=[160, 120])
+    assert preset.model.preprocess(image)[0].shape[-2:] == (64, 88)  # 160x120 fitted into the preset's 96x64
+    assert larger.model.preprocess(image)[0].shape[-2:] == (120, 160)
+    res = larger.match(image, image)
+    assert len(res) > 0 and res.kpts0[:, 0].max() < 160 and res.kpts0[:, 1].max() < 120
+    with pytest.raises(DmVoError, match="multiples of 8"):
+        create_matcher("deepmatcher", weights=str(ckpt), resolution=[100, 75])
+
+
 def test_adapter_errors_are_dmvo_errors(ckpt, tmp_path):
     with pytest.raises(DmVoError, match="not found"):
         create_matcher("deepmatcher", weights=str(tmp_path / "none.pt"))

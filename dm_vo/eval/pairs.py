@@ -178,6 +178,7 @@ def evaluate_pairs(
     max_pairs: int | None = None,
     progress: bool = True,
     on_pair: Callable[[int, PairSpec, np.ndarray, np.ndarray, object, PairResult], None] | None = None,
+    ransac_seeds: int = 1,
 ) -> dict:
     """Run the pairs protocol with ``matcher``.
 
@@ -185,6 +186,12 @@ def evaluate_pairs(
     "pairs": [per-pair dicts], "config": {...}}. ``on_pair(i, spec, img0, img1, matches, result)`` is called
     after each pair (used for visualisations). Depth (matching score) is used when ``use_depth`` or
     ``depth_dir`` is given and depth files are found.
+
+    RANSAC is deterministic for given matches, but a sub-pixel change in them can flip a small-baseline pair
+    from 3° to 15°. With ``ransac_seeds`` > 1 the pose is estimated again from the same matches, shuffled
+    (``match_order``), that many times: ``errors_by_seed`` [seeds][pairs] and the summary's ``auc_seed_mean`` /
+    ``auc_seed_std`` then measure the matches rather than one RANSAC draw. Seed 0 is the matches in their own
+    order, the protocol's single estimate; the per-pair fields are seed 0's.
     """
     seed_everything()
     images_dir = Path(images_dir)
@@ -196,6 +203,7 @@ def evaluate_pairs(
     if max_pairs is not None:
         specs = specs[: int(max_pairs)]
     results: list[PairResult] = []
+    errors_by_seed: list[list[float]] = [[] for _ in range(max(1, int(ransac_seeds)))]
     iterator = specs
     bar = None
     if progress:
@@ -215,13 +223,18 @@ def evaluate_pairs(
         dt = time.perf_counter() - t0
         k0 = np.asarray(m.kpts0, np.float64)
         k1 = np.asarray(m.kpts1, np.float64)
-        est = estimate_relative_pose(k0, k1, K0, K1, ransac_thresh_px, ransac_conf)
-        if est is None:
-            err_R = err_t = float("inf")
-            n_in = 0
-        else:
-            err_R, err_t = relative_pose_error(spec.T_0to1, est.R, est.t)
-            n_in = int(est.inliers.sum())
+        n_in = 0
+        for s_idx in range(max(1, int(ransac_seeds))):
+            order = match_order(len(k0), i, s_idx)
+            est = estimate_relative_pose(k0[order], k1[order], K0, K1, ransac_thresh_px, ransac_conf)
+            if est is None:
+                e_R = e_t = float("inf")
+            else:
+                e_R, e_t = relative_pose_error(spec.T_0to1, est.R, est.t)
+            if s_idx == 0:
+                err_R, err_t = e_R, e_t
+                n_in = 0 if est is None else int(est.inliers.sum())
+            errors_by_seed[s_idx].append(max(e_R, e_t))
         epi = epipolar_error(k0, k1, spec.T_0to1, K0, K1)
         correct = epi < EPI_THRESHOLD
         prec = float(np.mean(correct)) if len(correct) else 0.0
@@ -251,10 +264,16 @@ def evaluate_pairs(
         for k in ("err_R", "err_t", "err"):
             d[k] = d[k] if math.isfinite(d[k]) else None  # JSON has no inf
         per_pair.append(d)
+    summary = summarize(results)
+    if len(errors_by_seed) > 1:
+        per_seed = np.array([pose_auc(e, AUC_THRESHOLDS) for e in errors_by_seed]) * 100.0
+        summary["auc_seed_mean"] = {f"@{t:g}": float(v) for t, v in zip(AUC_THRESHOLDS, per_seed.mean(0))}
+        summary["auc_seed_std"] = {f"@{t:g}": float(v) for t, v in zip(AUC_THRESHOLDS, per_seed.std(0))}
     return {
-        "summary": summarize(results),
+        "summary": summary,
         "pairs": per_pair,
         "errors": [r.err for r in results],
+        "errors_by_seed": errors_by_seed,
         "config": {
             "matcher": getattr(matcher, "name", type(matcher).__name__),
             "pairs_file": str(pairs_file),
@@ -262,11 +281,23 @@ def evaluate_pairs(
             "resize": list(resize) if resize else None,
             "ransac_thresh_px": ransac_thresh_px,
             "ransac_conf": ransac_conf,
+            "ransac_seeds": max(1, int(ransac_seeds)),
             "epipolar_threshold": EPI_THRESHOLD,
             "auc_thresholds_deg": list(AUC_THRESHOLDS),
             "depth": bool(want_depth),
         },
     }
+
+
+def match_order(num_matches: int, pair_index: int, seed_index: int) -> np.ndarray:
+    """Order in which RANSAC sees a pair's matches: as matched for seed 0, a fixed shuffle per (pair, seed) after.
+
+    OpenCV 5's ``findEssentialMat`` ignores ``cv2.setRNGSeed``: its sampler is seeded inside each call, so the
+    same matches always give the same pose, and only the order of the matches changes which samples it draws.
+    """
+    if seed_index == 0:
+        return np.arange(num_matches)
+    return np.random.default_rng([pair_index, seed_index]).permutation(num_matches)
 
 
 def seed_everything(seed: int = 0) -> None:

@@ -13,7 +13,10 @@ from dm_vo.matchers.base import Matcher, Matches
 
 class DeepMatcherMatcher(Matcher):
     """Options: preset (name or YAML; None = best shipped), weights ("default", a checkpoint path, or None for
-    random), device ("cpu", "cuda"), precision ("auto", "fp32", "bf16", "fp16"), compile (torch.compile)."""
+    random), device ("cpu", "cuda"), precision ("auto", "fp32", "bf16", "fp16"), compile (torch.compile),
+    resolution ([W, H] network input box, multiples of 8; None = the preset's). The CPU preset works at 320x240
+    for speed; at 640x480 the shipped weights are far more accurate on real 640x480 frames (docs/model_card.md)
+    at about four times the cost."""
 
     name = "deepmatcher"
 
@@ -24,13 +27,16 @@ class DeepMatcherMatcher(Matcher):
         device: str = "cpu",
         precision: str = "auto",
         compile: bool = False,
+        resolution: tuple[int, int] | list[int] | None = None,
     ) -> None:
         from matcher import MatcherError, load_model
 
         if isinstance(weights, str) and weights.lower() == "none":
             weights = None
+        overrides = None if resolution is None else {"resolution": list(resolution)}
         try:
-            self.model = load_model(preset, weights=weights, device=device, precision=precision, compile=compile)
+            self.model = load_model(preset, weights=weights, device=device, precision=precision, compile=compile,
+                                    overrides=overrides)
         except MatcherError as e:
             raise DmVoError(str(e)) from None
         self.preset = self.model.preset
