@@ -208,7 +208,8 @@ def table(results: dict) -> str:
             row = f"| {set_name} | {m} | {a['@5']:.1f} | {a['@10']:.1f} | {a['@20']:.1f} |"
             if seeded:
                 mu, sd = s.get("auc_seed_mean"), s.get("auc_seed_std")
-                row += (" " + " / ".join(f"{mu[k]:.1f}±{sd[k]:.1f}" for k in ("@5", "@10", "@20")) + " |") if mu else " |"
+                cell = " / ".join(f"{mu[k]:.1f}±{sd[k]:.1f}" for k in ("@5", "@10", "@20")) if mu else ""
+                row += f" {cell} |" if cell else " |"
             lines.append(row + f" {s['precision']:.1f} | {s['mean_matches']:.0f} |")
     return "\n".join(lines)
 
