@@ -197,6 +197,19 @@ def compare_to_baselines(results: dict, n_resamples: int = 2000, ref: str = "dee
     return out
 
 
+def write_recall_curves(results: dict, out_json: Path) -> list[Path]:
+    """One pose-error recall plot per set beside the JSON (``<stem>_<set>.png``), every matcher's seed-0 errors."""
+    from dm_vo.viz.plots import plot_auc_curves
+
+    paths = []
+    for set_name, per in results.items():
+        curves = {m: s["errors"] for m, s in per.items() if "errors" in s}
+        if curves:
+            path = out_json.with_name(f"{out_json.stem}_{set_name}.png")
+            paths.append(plot_auc_curves(path, curves, title=f"{set_name}: pose error recall"))
+    return paths
+
+
 def table(results: dict) -> str:
     """Markdown table; with several RANSAC seeds a column of the seed-mean AUC@5/10/20 ± its std over seeds."""
     seeded = any("auc_seed_mean" in s for per in results.values() for s in per.values())
@@ -295,6 +308,7 @@ def _run(args: argparse.Namespace) -> int:
         meta = {"checkpoint": args.checkpoint, "size": args.size, "results": results, "bootstrap": comparison}
         write_text_atomic(args.out, json.dumps(meta, indent=2, default=float))
         write_text_atomic(Path(args.out).with_suffix(".md"), md + "\n")
+        write_recall_curves(results, Path(args.out))
     return 0
 
 

@@ -51,3 +51,15 @@ def test_table_adds_the_seed_mean_column_only_with_several_seeds() -> None:
     assert "seed mean AUC@5 / 10 / 20" in rows[0] and rows[1].count("|---") == 8
     assert "| 11.0±1.5 / 21.0±0.5 / 31.0±0.2 |" in rows[2]
     assert rows[3].endswith("| 30.0 | | 90.0 | 100 |")
+
+
+def test_recall_curves_are_written_per_set(tmp_path: Path) -> None:
+    from apps.eval_matcher import write_recall_curves
+
+    names = [["a", "b"], ["b", "c"]]
+    results = {"tum": {"deepmatcher": {"pair_names": names, "errors": [2.0, None]},
+                       "sift": {"pair_names": names, "errors": [4.0, 8.0]}},
+               "scannet15": {"sift": {"pair_names": names, "errors": [None, None]}}}
+    paths = write_recall_curves(results, tmp_path / "eval.json")
+    assert [p.name for p in paths] == ["eval_tum.png", "eval_scannet15.png"]
+    assert all(p.stat().st_size > 1000 for p in paths)
