@@ -301,7 +301,8 @@ def match_order(num_matches: int, pair_index: int, seed_index: int) -> np.ndarra
 
 
 def seed_everything(seed: int = 0) -> None:
-    """OpenCV's RANSAC draws from cv2's global RNG: fix it so repeated runs give the same numbers."""
+    """Fix cv2's and numpy's global RNGs for matchers that draw from them (``findEssentialMat`` itself does not;
+    see ``match_order``)."""
     cv2.setRNGSeed(seed)
     np.random.seed(seed)
 
