@@ -1,10 +1,11 @@
 # Sixth CPU phase (issue #7): fine-tune deepmatcher-cpu-v4 at the evaluation resolution, 640x480.
 # Why: every real-set number is measured at 640x480 (the ScanNet protocol's size), twice the 320x240 the earlier
-# phases trained at, and resolution alone moves v4 a lot on the real consecutive frames: TUM fr2/desk AUC@5/10/20
-# 14.9 / 36.4 / 58.4 at 320x240 against 26.4 / 50.5 / 70.5 at 640x480 (session 6,
-# `python -m apps.eval_matcher --checkpoint matcher/weights/deepmatcher-cpu-v4.pt --size 320x240 --tum --no-baselines`).
-# Training where the model is used (FixRes) is the next step. Batch 2 at 640x480 costs about twice a 320x240
-# batch-4 step on the CPU; a lower peak lr than phase 5 and a shorter EMA suit the ~280 steps that fit the 110-minute budget (22 s per step).
+# phases trained at, and resolution alone moves v4 a lot on real consecutive frames: TUM fr2/desk AUC@5/10/20
+# 14.9 / 36.4 / 58.4 at 320x240 against 22.4 / 47.9 / 68.8 at 640x480 (session 6, apps/eval_matcher --size).
+# Batch 2 at 640x480 costs about twice a 320x240 batch-4 step on the CPU (~22 s alone, up to 34 s shared), so the
+# cosine horizon is the ~280 steps that fit the 110-minute budget; a lower peak lr and a shorter EMA than phase 5.
+# Session 6 ran it for 271 steps: validation 0.8631 (v4) -> 0.8633, real-set AUC no better than v4, not shipped
+# (docs/model_card.md, "Sixth CPU phase").
 #   python -m apps.cli train --config configs/train_cpu_hr.yaml --out runs/cpu_hr --time-budget 110
 model:
   preset: deepmatcher-cpu
