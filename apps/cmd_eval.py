@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 import os
 from pathlib import Path
 
@@ -158,7 +157,7 @@ def _match_drawer():
 
 def _cmd_pairs(args) -> int:
     from dm_vo.atomic import write_text_atomic
-    from dm_vo.eval.pairs import evaluate_pairs, format_table
+    from dm_vo.eval.pairs import errors_for_json, evaluate_pairs, format_table
     from dm_vo.matchers import create_matcher
 
     matcher = create_matcher(args.matcher, **_parse_options(args.matcher_option))
@@ -199,7 +198,7 @@ def _cmd_pairs(args) -> int:
         from dm_vo.viz.plots import plot_auc_curves
 
         payload = {k: v for k, v in res.items() if k != "errors"}
-        payload["errors_by_seed"] = [[e if math.isfinite(e) else None for e in row] for row in res["errors_by_seed"]]
+        payload["errors_by_seed"] = [errors_for_json(row) for row in res["errors_by_seed"]]
         write_text_atomic(out / "results.json", json.dumps(payload, indent=2))
         plot_auc_curves(out / "auc_curve.png", {args.matcher: res["errors"]})
         print(f"wrote {out}/results.json and {out}/auc_curve.png")

@@ -138,13 +138,8 @@ def tum_pairs_file(root: Path, gaps: list[int], tmpdir: Path, K: np.ndarray = TU
     return pf, images
 
 
-def _json_errors(errors) -> list:
-    """Pose errors for the JSON: a failed pair (inf) becomes null, to keep the file strict JSON."""
-    return [float(e) if math.isfinite(e) else None for e in errors]
-
-
 def run_set(name: str, matchers: dict, pairs: Path, images: Path, resize, ransac_seeds: int = 1) -> dict:
-    from dm_vo.eval.pairs import evaluate_pairs
+    from dm_vo.eval.pairs import errors_for_json, evaluate_pairs
 
     out = {}
     for mname, m in matchers.items():
@@ -153,8 +148,8 @@ def run_set(name: str, matchers: dict, pairs: Path, images: Path, resize, ransac
         s = res["summary"]
         s["wall_s"] = time.time() - t
         s["pair_names"] = [[d["name0"], d["name1"]] for d in res["pairs"]]
-        s["errors"] = _json_errors(res["errors"])  # per pair (seed 0), for the paired bootstrap
-        s["errors_by_seed"] = [_json_errors(e) for e in res["errors_by_seed"]]
+        s["errors"] = errors_for_json(res["errors"])  # per pair (seed 0), for the paired bootstrap
+        s["errors_by_seed"] = [errors_for_json(e) for e in res["errors_by_seed"]]
         out[mname] = s
         a = s["auc"]
         line = (f"[{name}] {mname:12s} AUC@5/10/20 {a['@5']:6.2f} {a['@10']:6.2f} {a['@20']:6.2f}  "

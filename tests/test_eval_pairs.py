@@ -131,7 +131,7 @@ def test_estimate_relative_pose_survives_the_5_point_solver_assertion(monkeypatc
     real, calls = cv2.findEssentialMat, []
 
     def flaky(*a, fail=1, **k):
-        calls.append(1)
+        calls.append(a[0].copy())
         if len(calls) <= fail:
             raise cv2.error("solvePoly: std::abs(coeffs[n].re) + std::abs(coeffs[n].im) > DBL_EPSILON")
         return real(*a, **k)
@@ -139,9 +139,37 @@ def test_estimate_relative_pose_survives_the_5_point_solver_assertion(monkeypatc
     monkeypatch.setattr(pa.cv2, "findEssentialMat", flaky)
     est = estimate_relative_pose(k0, k1, Kx, Kx)
     assert est is not None and len(calls) == 2
+    # the retry sees the same matches in another order (the same order would draw the same failing sample)
+    assert not np.array_equal(calls[0], calls[1])
+    assert np.array_equal(np.sort(calls[0], axis=0), np.sort(calls[1], axis=0))
     calls.clear()
     monkeypatch.setattr(pa.cv2, "findEssentialMat", lambda *a, **k: flaky(*a, fail=99, **k))
     assert estimate_relative_pose(k0, k1, Kx, Kx) is None and len(calls) == pa._RANSAC_TRIES
+
+
+def test_a_retried_estimate_reports_inliers_in_input_order(monkeypatch):
+    import cv2
+
+    import dm_vo.eval.pose_auc as pa
+
+    rng = np.random.default_rng(2)
+    X0 = np.c_[rng.uniform(-2, 2, (200, 2)), rng.uniform(2, 6, 200)]
+    X1 = X0 + [0.3, 0.05, 0.0]
+    k0, k1 = X0[:, :2] / X0[:, 2:] * 500 + 320, X1[:, :2] / X1[:, 2:] * 500 + 320
+    k1[:60] = rng.uniform(0, 640, (60, 2))  # the first 60 matches are outliers
+    Kx = np.array([[500.0, 0, 320], [0, 500.0, 320], [0, 0, 1]])
+    real, calls = cv2.findEssentialMat, []
+
+    def fails_once(*a, **k):
+        calls.append(1)
+        if len(calls) == 1:
+            raise cv2.error("solvePoly assertion")
+        return real(*a, **k)
+
+    monkeypatch.setattr(pa.cv2, "findEssentialMat", fails_once)
+    est = estimate_relative_pose(k0, k1, Kx, Kx, 1.0)
+    assert len(calls) == 2
+    assert est.inliers[:60].mean() < 0.1 and est.inliers[60:].mean() > 0.9
 
 
 @pytest.mark.parametrize("name", ["sift", "orb"])

@@ -24,6 +24,7 @@ from dm_vo.errors import DmVoError
 from dm_vo.eval.pose_auc import (
     epipolar_error,
     estimate_relative_pose,
+    match_order,
     pose_auc,
     relative_pose_error,
     reprojection_error_with_depth,
@@ -203,7 +204,8 @@ def evaluate_pairs(
     if max_pairs is not None:
         specs = specs[: int(max_pairs)]
     results: list[PairResult] = []
-    errors_by_seed: list[list[float]] = [[] for _ in range(max(1, int(ransac_seeds)))]
+    n_seeds = max(1, int(ransac_seeds))
+    errors_by_seed: list[list[float]] = [[] for _ in range(n_seeds)]
     iterator = specs
     bar = None
     if progress:
@@ -224,7 +226,7 @@ def evaluate_pairs(
         k0 = np.asarray(m.kpts0, np.float64)
         k1 = np.asarray(m.kpts1, np.float64)
         n_in = 0
-        for s_idx in range(max(1, int(ransac_seeds))):
+        for s_idx in range(n_seeds):
             order = match_order(len(k0), i, s_idx)
             est = estimate_relative_pose(k0[order], k1[order], K0, K1, ransac_thresh_px, ransac_conf)
             if est is None:
@@ -265,7 +267,7 @@ def evaluate_pairs(
             d[k] = d[k] if math.isfinite(d[k]) else None  # JSON has no inf
         per_pair.append(d)
     summary = summarize(results)
-    if len(errors_by_seed) > 1:
+    if n_seeds > 1:
         per_seed = np.array([pose_auc(e, AUC_THRESHOLDS) for e in errors_by_seed]) * 100.0
         summary["auc_seed_mean"] = {f"@{t:g}": float(v) for t, v in zip(AUC_THRESHOLDS, per_seed.mean(0))}
         summary["auc_seed_std"] = {f"@{t:g}": float(v) for t, v in zip(AUC_THRESHOLDS, per_seed.std(0))}
@@ -281,7 +283,7 @@ def evaluate_pairs(
             "resize": list(resize) if resize else None,
             "ransac_thresh_px": ransac_thresh_px,
             "ransac_conf": ransac_conf,
-            "ransac_seeds": max(1, int(ransac_seeds)),
+            "ransac_seeds": n_seeds,
             "epipolar_threshold": EPI_THRESHOLD,
             "auc_thresholds_deg": list(AUC_THRESHOLDS),
             "depth": bool(want_depth),
@@ -289,15 +291,9 @@ def evaluate_pairs(
     }
 
 
-def match_order(num_matches: int, pair_index: int, seed_index: int) -> np.ndarray:
-    """Order in which RANSAC sees a pair's matches: as matched for seed 0, a fixed shuffle per (pair, seed) after.
-
-    OpenCV 5's ``findEssentialMat`` ignores ``cv2.setRNGSeed``: its sampler is seeded inside each call, so the
-    same matches always give the same pose, and only the order of the matches changes which samples it draws.
-    """
-    if seed_index == 0:
-        return np.arange(num_matches)
-    return np.random.default_rng([pair_index, seed_index]).permutation(num_matches)
+def errors_for_json(errors) -> list[float | None]:
+    """Pose errors for a JSON file: a failed pair (inf) becomes null, to keep the file strict JSON."""
+    return [float(e) if math.isfinite(e) else None for e in errors]
 
 
 def seed_everything(seed: int = 0) -> None:

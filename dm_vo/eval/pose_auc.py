@@ -34,6 +34,17 @@ def normalize_keypoints(kpts: np.ndarray, K: np.ndarray) -> np.ndarray:
     return (kpts - K[[0, 1], [2, 2]][None]) / K[[0, 1], [0, 1]][None]
 
 
+def match_order(num_matches: int, pair_index: int, seed_index: int) -> np.ndarray:
+    """Order in which RANSAC sees a pair's matches: as given for seed 0, a fixed shuffle per (pair, seed) after.
+
+    OpenCV 5's ``findEssentialMat`` ignores ``cv2.setRNGSeed``: its sampler is seeded inside each call, so the
+    same matches always give the same pose, and only the order of the matches changes which samples it draws.
+    """
+    if seed_index == 0:
+        return np.arange(num_matches)
+    return np.random.default_rng([pair_index, seed_index]).permutation(num_matches)
+
+
 def estimate_relative_pose(kpts0: np.ndarray, kpts1: np.ndarray, K0: np.ndarray, K1: np.ndarray,
                            thresh_px: float = 0.5, conf: float = 0.99999) -> PoseEstimate | None:
     """Essential-matrix RANSAC + cheirality; None when fewer than 5 matches or no E is found."""
@@ -45,11 +56,14 @@ def estimate_relative_pose(kpts0: np.ndarray, kpts1: np.ndarray, K0: np.ndarray,
     norm_thresh = thresh_px / f_mean
     n0 = normalize_keypoints(kpts0, K0)
     n1 = normalize_keypoints(kpts1, K1)
-    # OpenCV 5.1's 5-point solver can assert on a degenerate sample; RANSAC then draws new samples on a retry
-    # (OpenCV's RNG has moved on, so the retry is as deterministic as the first call). Still failing: a failed pair.
-    for _ in range(_RANSAC_TRIES):
+    # OpenCV 5.1's 5-point solver can assert on a degenerate sample. The same matches in the same order draw the
+    # same samples (findEssentialMat seeds its sampler in each call), so a retry shuffles them (``match_order``)
+    # and maps the inlier mask back. Still failing after _RANSAC_TRIES: a failed pair.
+    for attempt in range(_RANSAC_TRIES):
+        order = match_order(len(n0), 0, attempt)
         try:
-            E, mask = cv2.findEssentialMat(n0, n1, np.eye(3), threshold=norm_thresh, prob=conf, method=cv2.RANSAC)
+            E, mask = cv2.findEssentialMat(n0[order], n1[order], np.eye(3), threshold=norm_thresh, prob=conf,
+                                           method=cv2.RANSAC)
             break
         except cv2.error:
             continue
@@ -57,6 +71,7 @@ def estimate_relative_pose(kpts0: np.ndarray, kpts1: np.ndarray, K0: np.ndarray,
         return None
     if E is None or mask is None:
         return None
+    mask[order] = mask.copy()
     best, best_n = None, 0
     for k in range(E.shape[0] // 3):
         E_k = E[3 * k : 3 * k + 3]
