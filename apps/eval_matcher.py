@@ -222,6 +222,15 @@ def table(results: dict) -> str:
     return "\n".join(lines)
 
 
+def apply_refinement_options(model, fine_passes: int | None, symmetric_fine: bool | None) -> None:
+    """Override the checkpoint's inference refinement (``MatcherConfig.fine_passes`` / ``symmetric_fine``)."""
+    from dataclasses import replace
+
+    changes = {k: v for k, v in (("fine_passes", fine_passes), ("symmetric_fine", symmetric_fine)) if v is not None}
+    if changes:
+        model.config = replace(model.config, **changes)  # re-validated by MatcherConfig.__post_init__
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--checkpoint", default=None, help="DeepMatcher checkpoint (training run .pt or shipped weights)")
@@ -239,6 +248,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ransac-seeds", type=int, default=10,
                     help="estimate each pair's pose under this many RANSAC seeds; reports the mean AUC and feeds the "
                          "bootstrap (the AUC columns stay seed 0, the protocol's single draw)")
+    ap.add_argument("--fine-passes", type=int, default=None,
+                    help="FMM refinement passes (default: the checkpoint's; 1 = the paper's single pass)")
+    ap.add_argument("--symmetric-fine", action=argparse.BooleanOptionalAction, default=None,
+                    help="refine in both directions and average (default: the checkpoint's setting)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--out", default=None, help="write the results as JSON (and a .md table beside it)")
     args = ap.parse_args(argv)
@@ -259,6 +272,7 @@ def _run(args: argparse.Namespace) -> int:
         from matcher.train.export import load_any
 
         model = load_any(args.checkpoint)
+        apply_refinement_options(model, args.fine_passes, args.symmetric_fine)
         W, H = (int(v) for v in args.size.lower().split("x"))
         matchers["deepmatcher"] = DeepMatcherEval(model, (W, H))
     if not args.no_baselines:
@@ -300,7 +314,8 @@ def _run(args: argparse.Namespace) -> int:
     if args.out:
         from dm_vo.atomic import write_text_atomic
 
-        meta = {"checkpoint": args.checkpoint, "size": args.size, "results": results, "bootstrap": comparison}
+        meta = {"checkpoint": args.checkpoint, "size": args.size, "results": results, "bootstrap": comparison,
+                "fine_passes": args.fine_passes, "symmetric_fine": args.symmetric_fine}
         write_text_atomic(args.out, json.dumps(meta, indent=2, default=float))
         write_text_atomic(Path(args.out).with_suffix(".md"), md + "\n")
         write_recall_curves(results, Path(args.out))

@@ -22,7 +22,7 @@ from matcher.config import MatcherConfig, load_preset
 from matcher.errors import MatcherError
 from matcher.geometry import rescale_points
 from matcher.model import DeepMatcher
-from matcher.weights import default_preset, shipped_weights
+from matcher.weights import default_preset, shipped_inference, shipped_weights
 
 PRECISIONS = ("auto", "fp32", "bf16", "fp16")
 _BF16_FASTER: bool | None = None
@@ -196,7 +196,8 @@ def load_model(
     weights: "default" = the weights shipped for the preset (random, with a warning, until some ship);
              a checkpoint path; None = random initialisation. The checkpoint's preset must match ``preset``.
     precision: "auto" (CPU: bf16 autocast only if it is measured faster here; CUDA: bf16, else fp16), "fp32",
-               "bf16", "fp16" (CUDA only). overrides: inference settings (thresholds, resolution) to change.
+               "bf16", "fp16" (CUDA only). overrides: inference settings (thresholds, resolution, fine_passes,
+               symmetric_fine) to change; shipped weights first take the manifest's "inference" settings.
     """
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise MatcherError(f"matcher: device '{device}' requested but CUDA is not available; use device='cpu'")
@@ -223,5 +224,6 @@ def load_model(
         )
         return MatcherModel(DeepMatcher(config), device, precision, compile, trained=False)
     ckpt = load_checkpoint(shipped)
-    net = model_from_checkpoint(ckpt, config.name, source=str(shipped), overrides=overrides)
+    settings = {**shipped_inference(config.name), **(overrides or {})}
+    net = model_from_checkpoint(ckpt, config.name, source=str(shipped), overrides=settings or None)
     return MatcherModel(net, device, precision, compile, trained=True, weights_path=shipped, meta=ckpt.get("meta"))

@@ -42,6 +42,8 @@ class MatcherConfig:
     fine_head_dim: int = 192  # width of the FMM conv head (2 * fine_dim in the paper)
     confidence_threshold: float = 0.5  # tau_c: drop fine matches with c < tau_c
     offset_scale: float = 4.0  # kpt1 = token centre + offset_scale * delta (network-input px)
+    fine_passes: int = 1  # FMM passes; >1 re-centres the image-1 window on the estimate (ours, not the paper's)
+    symmetric_fine: bool = False  # also refine image 1 -> 0 and average the two correspondences (ours)
     # Inference
     resolution: tuple[int, int] = (640, 480)  # working (W, H), multiples of 8
 
@@ -66,6 +68,8 @@ class MatcherConfig:
             raise MatcherError(f"{where}: fine_window must be 5 (the 1/8 -> 1/2 crop geometry fixes it)")
         if len(self.resolution) != 2 or any(v <= 0 or v % 8 for v in self.resolution):
             raise MatcherError(f"{where}: resolution must be (W, H), positive multiples of 8; got {self.resolution}")
+        if int(self.fine_passes) != self.fine_passes or self.fine_passes < 1:
+            raise MatcherError(f"{where}: fine_passes must be an integer >= 1; got {self.fine_passes}")
         if self.num_units < 0 or self.fine_units < 0:
             raise MatcherError(f"{where}: num_units and fine_units must be >= 0")
 

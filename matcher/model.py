@@ -12,7 +12,7 @@ from matcher.backbone import FusedResNetFPN, ResNetFPN
 from matcher.coarse import dual_softmax, mutual_nearest
 from matcher.config import MatcherConfig
 from matcher.errors import MatcherError
-from matcher.fine import FineHead, crop_windows
+from matcher.fine import FineHead, crop_windows, sample_windows
 from matcher.ftm import FeatureTransition
 from matcher.fusion import cached, module_key, use_fast_path
 from matcher.geometry import token_centers, token_grid, window_offsets
@@ -139,14 +139,21 @@ class DeepMatcher(nn.Module):
         return mutual_nearest(conf_matrix, t)
 
     # ---- stage 3: fine matches -------------------------------------------------------------------------------------
-    def forward_fine(self, coarse: dict, b_ids: torch.Tensor, i_ids: torch.Tensor, j_ids: torch.Tensor) -> dict:
+    def forward_fine(
+        self, coarse: dict, b_ids: torch.Tensor, i_ids: torch.Tensor, j_ids: torch.Tensor,
+        centers1: torch.Tensor | None = None,
+    ) -> dict:
         """5x5 windows around the matches, fine SlimFormer units and the FMM head; works with K = 0.
 
+        The image-1 window sits at token ``j_ids``, or bilinearly at ``centers1`` [K,2] (input px) when given.
         Returns confidence_logits [K], confidence [K] (sigmoid) and offset [K,2] (normalised delta, (x, y);
-        the pixel offset is offset_scale * delta in network-input pixels).
+        the pixel offset is offset_scale * delta in network-input pixels, from the window's centre).
         """
         w0 = crop_windows(coarse["feat_f0"], b_ids, i_ids, coarse["hw0_c"][1])
-        w1 = crop_windows(coarse["feat_f1"], b_ids, j_ids, coarse["hw1_c"][1])
+        if centers1 is None:
+            w1 = crop_windows(coarse["feat_f1"], b_ids, j_ids, coarse["hw1_c"][1])
+        else:
+            w1 = sample_windows(coarse["feat_f1"], b_ids, centers1)
         if use_fast_path(self):
             rope_f = self.fine_rope.fast_table(
                 "window", lambda: window_offsets(device=w0.device), w0.device, self._table_dtype(w0)
@@ -159,6 +166,35 @@ class DeepMatcher(nn.Module):
         logits, offset = logits.float(), offset.float()
         return {"confidence_logits": logits, "confidence": torch.sigmoid(logits), "offset": offset}
 
+    def refine(self, coarse: dict, b_ids: torch.Tensor, i_ids: torch.Tensor, j_ids: torch.Tensor) -> dict:
+        """Sub-pixel correspondences for coarse matches: kpts0 [K,2], kpts1 [K,2], confidence [K] (first pass).
+
+        Pass 1 is the paper's FMM (kpt0 = token centre, kpt1 = token centre + offset). Each further pass
+        (``fine_passes``) re-centres the image-1 window on the current kpt1 and adds the predicted residual. With
+        ``symmetric_fine`` the same runs from image 1 to image 0 and the two correspondences are averaged: under a
+        locally affine warp the midpoint of two correspondences is one too, and the two estimates' errors partly
+        cancel. Inference-time only; see docs/matcher.md ("Refinement passes") for what it measured.
+        """
+        c = self.config
+        fine = self.forward_fine(coarse, b_ids, i_ids, j_ids)
+        kpts0, kpts1 = self._fine_passes(coarse, b_ids, i_ids, j_ids, fine["offset"])
+        if c.symmetric_fine:
+            swapped = swap_fine_inputs(coarse)
+            back = self.forward_fine(swapped, b_ids, j_ids, i_ids)
+            kpts1_b, kpts0_b = self._fine_passes(swapped, b_ids, j_ids, i_ids, back["offset"])
+            kpts0, kpts1 = (kpts0 + kpts0_b) / 2, (kpts1 + kpts1_b) / 2
+        return {"kpts0": kpts0, "kpts1": kpts1, "confidence": fine["confidence"]}
+
+    def _fine_passes(self, coarse: dict, b_ids, i_ids, j_ids, offset: torch.Tensor):
+        """(token centres of ``i_ids`` in image 0, their kpt in image 1 after ``fine_passes`` passes), [K,2] each."""
+        c = self.config
+        dev = offset.device
+        anchor = token_centers(coarse["hw0_c"], device=dev)[i_ids]
+        kpt = token_centers(coarse["hw1_c"], device=dev)[j_ids] + c.offset_scale * offset
+        for _ in range(c.fine_passes - 1):
+            kpt = kpt + c.offset_scale * self.forward_fine(coarse, b_ids, i_ids, j_ids, centers1=kpt)["offset"]
+        return anchor, kpt
+
     def forward(self, image0: torch.Tensor, image1: torch.Tensor) -> dict:
         """Inference: coarse -> select -> fine; keypoints in network-input pixels, matches with c < tau_c dropped."""
         return self.match_coarse(self.forward_coarse(image0, image1))
@@ -167,10 +203,7 @@ class DeepMatcher(nn.Module):
         """Selection, fine refinement and the final outputs from a ``forward_coarse``/``coarse_from_encoded`` dict."""
         c = self.config
         b_ids, i_ids, j_ids = self.select_matches(coarse["conf_matrix"])
-        fine = self.forward_fine(coarse, b_ids, i_ids, j_ids)
-        dev = coarse["conf_matrix"].device
-        kpts0 = token_centers(coarse["hw0_c"], device=dev)[i_ids]
-        kpts1 = token_centers(coarse["hw1_c"], device=dev)[j_ids] + c.offset_scale * fine["offset"]
+        fine = self.refine(coarse, b_ids, i_ids, j_ids)
         mconf = coarse["conf_matrix"][b_ids, i_ids, j_ids]
         keep = fine["confidence"] >= c.confidence_threshold
         conf = fine["confidence"]
@@ -178,12 +211,18 @@ class DeepMatcher(nn.Module):
             "b_ids": b_ids[keep],
             "i_ids": i_ids[keep],
             "j_ids": j_ids[keep],
-            "kpts0": kpts0[keep],
-            "kpts1": kpts1[keep],
+            "kpts0": fine["kpts0"][keep],
+            "kpts1": fine["kpts1"][keep],
             "mconf": mconf[keep],
             "confidence": conf[keep],
             "score": (mconf * conf)[keep],
         }
+
+
+def swap_fine_inputs(coarse: dict) -> dict:
+    """The fine-stage inputs of a coarse dict with images 0 and 1 exchanged (for the reverse FMM direction)."""
+    return {**coarse, "feat_f0": coarse["feat_f1"], "feat_f1": coarse["feat_f0"],
+            "hw0_c": coarse["hw1_c"], "hw1_c": coarse["hw0_c"]}
 
 
 def count_parameters(module: nn.Module) -> int:

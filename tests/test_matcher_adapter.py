@@ -47,6 +47,19 @@ def test_adapter_resolution_option_sets_the_network_input(ckpt):
         create_matcher("deepmatcher", weights=str(ckpt), resolution=[100, 75])
 
 
+def test_adapter_refinement_options_reach_the_network(ckpt):
+    plain = create_matcher("deepmatcher", weights=str(ckpt), precision="fp32")
+    refined = create_matcher("deepmatcher", weights=str(ckpt), precision="fp32", fine_passes=2, symmetric_fine=True)
+    assert (plain.model.net.config.fine_passes, plain.model.net.config.symmetric_fine) == (1, False)
+    assert (refined.model.net.config.fine_passes, refined.model.net.config.symmetric_fine) == (2, True)
+    rng = np.random.default_rng(3)
+    a = rng.integers(0, 256, (64, 96), dtype=np.uint8)
+    r0, r1 = plain.match(a, a), refined.match(a, a)
+    assert len(r0) == len(r1) and not np.allclose(r0.kpts0, r1.kpts0)  # same matches, image-0 points refined too
+    with pytest.raises(DmVoError, match="fine_passes"):
+        create_matcher("deepmatcher", weights=str(ckpt), fine_passes=0)
+
+
 def test_adapter_errors_are_dmvo_errors(ckpt, tmp_path):
     with pytest.raises(DmVoError, match="not found"):
         create_matcher("deepmatcher", weights=str(tmp_path / "none.pt"))

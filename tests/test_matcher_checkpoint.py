@@ -12,7 +12,7 @@ from matcher import MatcherError, load_model
 from matcher.checkpoint import FORMAT, FORMAT_VERSION, checkpoint_dict, load_checkpoint, save_checkpoint
 from matcher.config import load_preset
 from matcher.model import DeepMatcher
-from matcher.weights import read_manifest, register_weights, shipped_weights
+from matcher.weights import read_manifest, register_weights, shipped_inference, shipped_weights
 
 SMALL = dict(stem_dim=8, backbone_widths=[8, 16, 32], coarse_dim=32, fine_dim=16, num_units=1, fine_units=1,
              fine_head_dim=32, resolution=[96, 64])
@@ -95,6 +95,30 @@ def test_manifest_lookup_and_sha_check(tmp_path):
     (tmp_path / "cpu.pt").write_bytes((tmp_path / "cpu.pt").read_bytes() + b"x")
     with pytest.raises(MatcherError, match="sha256"):
         shipped_weights("deepmatcher-cpu", manifest)
+
+
+def test_manifest_inference_settings(tmp_path):
+    manifest = tmp_path / "manifest.json"
+    save_checkpoint(tmp_path / "cpu.pt", small_net())
+    register_weights("deepmatcher-cpu", tmp_path / "cpu.pt", path=manifest, inference={"fine_passes": 2})
+    assert shipped_inference("deepmatcher-cpu", manifest) == {"fine_passes": 2}
+    assert shipped_inference("deepmatcher", manifest) == {}
+    register_weights("deepmatcher-cpu", tmp_path / "cpu.pt", path=manifest)  # a new file drops old settings
+    assert shipped_inference("deepmatcher-cpu", manifest) == {}
+    data = read_manifest(manifest)
+    data["deepmatcher-cpu"]["inference"] = [2]
+    manifest.write_text(json.dumps(data))
+    with pytest.raises(MatcherError, match="'inference' must be an object"):
+        shipped_inference("deepmatcher-cpu", manifest)
+
+
+def test_shipped_weights_load_with_the_manifests_inference_settings_under_the_callers():
+    inference = shipped_inference("deepmatcher-cpu")
+    assert inference == {"fine_passes": 2, "symmetric_fine": True}  # docs/model_card.md, session 7
+    m = load_model("deepmatcher-cpu", precision="fp32")
+    assert (m.net.config.fine_passes, m.net.config.symmetric_fine) == (2, True)
+    m = load_model("deepmatcher-cpu", precision="fp32", overrides={"fine_passes": 1})
+    assert (m.net.config.fine_passes, m.net.config.symmetric_fine) == (1, True)
 
 
 def test_shipped_manifest_is_valid():

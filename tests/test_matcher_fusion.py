@@ -91,6 +91,15 @@ def test_fine_and_full_forward_fast_equals_reference():
     assert f0["offset"].shape == (0, 2)
 
 
+def test_refinement_passes_fast_equal_reference():
+    m = net(1, fine_passes=2, symmetric_fine=True)
+    x0, x1 = torch.rand(1, 1, 64, 96), torch.rand(1, 1, 56, 80)
+    ref, fast = _both(m, lambda: m(x0, x1))
+    assert torch.equal(ref["i_ids"], fast["i_ids"]) and len(ref["i_ids"]) > 0
+    for key in ("kpts0", "kpts1", "score"):
+        _close(ref[key], fast[key])
+
+
 def test_masked_coarse_fast_equals_reference():
     m = net(2)
     x0, x1 = torch.rand(2, 1, 48, 64), torch.rand(2, 1, 48, 64)

@@ -133,3 +133,64 @@ def test_cpu_preset_budget():
     d = _breakdown("deepmatcher-cpu")
     assert d["total"] <= 3_801_431
     assert _coarse_macs("deepmatcher-cpu", (240, 320)) <= 23.59e9
+
+
+def _coarse_matches(m: DeepMatcher, x0: torch.Tensor, x1: torch.Tensor):
+    c = m.forward_coarse(x0, x1)
+    b, i, j = m.select_matches(c["conf_matrix"])
+    assert len(b) >= 3
+    return c, b, i, j
+
+
+def test_one_fine_pass_is_the_papers_fmm():
+    from matcher.geometry import token_centers
+
+    m = tiny(match_threshold=0.0, confidence_threshold=0.0)
+    torch.manual_seed(1)
+    with torch.inference_mode():
+        c, b, i, j = _coarse_matches(m, torch.rand(1, 1, 64, 96), torch.rand(1, 1, 48, 80))
+        f = m.forward_fine(c, b, i, j)
+        r = m.refine(c, b, i, j)
+    assert torch.equal(r["kpts0"], token_centers(c["hw0_c"])[i])
+    assert torch.allclose(r["kpts1"], token_centers(c["hw1_c"])[j] + 4.0 * f["offset"])
+    assert torch.equal(r["confidence"], f["confidence"])
+
+
+def test_a_second_pass_adds_the_residual_of_the_recentred_window():
+    from matcher.geometry import token_centers
+
+    m = tiny(match_threshold=0.0, confidence_threshold=0.0, fine_passes=2)
+    torch.manual_seed(1)
+    with torch.inference_mode():
+        c, b, i, j = _coarse_matches(m, torch.rand(1, 1, 64, 96), torch.rand(1, 1, 48, 80))
+        k1 = token_centers(c["hw1_c"])[j] + 4.0 * m.forward_fine(c, b, i, j)["offset"]
+        k2 = k1 + 4.0 * m.forward_fine(c, b, i, j, centers1=k1)["offset"]
+        r = m.refine(c, b, i, j)
+    assert torch.allclose(r["kpts1"], k2, atol=1e-5) and not torch.allclose(k2, k1)
+
+
+@pytest.mark.parametrize("passes", [1, 2])
+def test_symmetric_refinement_gives_the_same_correspondences_with_the_images_swapped(passes):
+    torch.manual_seed(2)
+    x0, x1 = torch.rand(1, 1, 64, 96), torch.rand(1, 1, 64, 96)
+
+    def both(**kw):
+        m = tiny(match_threshold=0.0, confidence_threshold=0.0, fine_passes=passes, **kw)
+        with torch.inference_mode():
+            a, s = m(x0, x1), m(x1, x0)
+        oa = torch.argsort(a["i_ids"] * 10_000 + a["j_ids"])
+        os_ = torch.argsort(s["j_ids"] * 10_000 + s["i_ids"])
+        assert torch.equal(a["i_ids"][oa], s["j_ids"][os_])  # the same coarse matches either way
+        return (a["kpts0"][oa], a["kpts1"][oa]), (s["kpts1"][os_], s["kpts0"][os_])
+
+    (p0, p1), (q0, q1) = both(symmetric_fine=True)
+    assert torch.allclose(p0, q0, atol=1e-4) and torch.allclose(p1, q1, atol=1e-4)
+    (p0, p1), (q0, q1) = both(symmetric_fine=False)  # one-way: image 0 keeps the token centres
+    assert not torch.allclose(p0, q0, atol=1e-2)
+
+
+def test_fine_passes_must_be_a_positive_integer():
+    from matcher.errors import MatcherError
+
+    with pytest.raises(MatcherError, match="fine_passes"):
+        load_preset("deepmatcher-cpu", {"fine_passes": 0})

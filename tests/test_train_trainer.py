@@ -35,9 +35,9 @@ def _photos(d: Path, n: int = 6) -> Path:
     return d
 
 
-def tiny_cfg(tmp_path: Path, **train):
+def tiny_cfg(tmp_path: Path, model: dict | None = None, **train):
     d = {
-        "model": {"preset": "deepmatcher", "overrides": TINY},
+        "model": {"preset": "deepmatcher", **(model or {}), "overrides": {**TINY, **(model or {}).get("overrides", {})}},
         "data": {"size": [64, 48], "batch_size": 2, "photos_root": str(_photos(tmp_path / "photos")),
                  "val_fraction": 0.0, "mix": {"homography": 1.0}},
         "optim": {"lr": 1e-3, "warmup_steps": 2, "total_steps": 50},
@@ -70,6 +70,54 @@ def test_one_step_lowers_loss_on_fixed_batch(tmp_path):
         out["loss"].backward()
         tr.opt.step()
     assert loss() < before
+
+
+def test_frozen_modules_keep_weights_and_batchnorm_statistics(tmp_path):
+    _, cfg = tiny_cfg(tmp_path, model={"freeze": ["backbone", "ftm", "coarse_stack"]})
+    tr = Trainer(cfg, tmp_path / "run")
+    mix, _ = build_data(cfg, log=lambda s: None)
+    before = {k: v.clone() for k, v in tr.model.state_dict().items()}
+    for step in range(2):
+        tr.train_step(mix.batch(step, 0, 1, 2))
+    after = tr.model.state_dict()
+    frozen = [k for k in before if k.split(".")[0] in ("backbone", "ftm", "coarse_stack")]
+    assert any("running_mean" in k for k in frozen)
+    assert all(torch.equal(before[k], after[k]) for k in frozen)
+    assert not all(torch.equal(before[k], after[k]) for k in before if k.startswith("fine_head."))
+
+
+def test_unknown_frozen_module_is_a_clear_error(tmp_path):
+    from matcher.errors import MatcherError
+
+    _, cfg = tiny_cfg(tmp_path, model={"freeze": ["backbone", "decoder"]})
+    with pytest.raises(MatcherError, match="model.freeze: unknown module.*decoder"):
+        Trainer(cfg, tmp_path / "run")
+
+
+def test_refinement_passes_and_reverse_direction_are_trained(tmp_path):
+    # the coarse stage frozen, as configs/train_cpu_refine.yaml has it: the same fine samples every step
+    _, cfg = tiny_cfg(tmp_path, model={"overrides": {"fine_passes": 2, "symmetric_fine": True},
+                                       "freeze": ["backbone", "ftm", "coarse_stack"]})
+    tr = Trainer(cfg, tmp_path / "run")
+    assert tr.step_mod.refine_passes == 1 and tr.step_mod.symmetric_fine
+    mix, _ = build_data(cfg, log=lambda s: None)
+    batch = mix.batch(0, 0, 1, 2)
+    tr.sched = torch.optim.lr_scheduler.LambdaLR(tr.opt, lambda s: 1.0)
+
+    def loss_r2():
+        tr.model.train()
+        with torch.no_grad():
+            out = tr.step_mod(batch, torch.Generator().manual_seed(1))
+        return float(out["loss_r2"]), float(out["loss"]) - float(out["loss_m"]) - 0.2 * float(out["loss_r"]) - 0.2 * float(out["loss_c"])
+
+    before, extra = loss_r2()
+    assert before > 0 and extra == pytest.approx(0.2 * before, rel=1e-4)  # loss = ... + beta * loss_r2
+    for _ in range(3):
+        tr.model.train()
+        tr.opt.zero_grad()
+        tr.step_mod(batch, torch.Generator().manual_seed(1))["loss"].backward()
+        tr.opt.step()
+    assert loss_r2()[0] < before
 
 
 def test_resume_reproduces_next_step_exactly(tmp_path):

@@ -21,6 +21,9 @@ class ModelSection:
     preset: str = "deepmatcher-cpu"
     overrides: dict = field(default_factory=dict)  # MatcherConfig field overrides (e.g. tiny widths in tests)
     init: str | None = None  # checkpoint to initialise weights from (a fresh run only)
+    # top-level DeepMatcher modules to keep fixed (no gradient, BatchNorm statistics frozen), e.g. [backbone, ftm,
+    # coarse_stack] to train only the fine stage: a step then skips the backbone's backward, the bulk of its cost
+    freeze: list = field(default_factory=list)
 
 
 @dataclass

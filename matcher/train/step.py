@@ -5,7 +5,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from matcher.train.losses import LossConfig, total_loss
+from matcher.geometry import token_centers
+from matcher.model import swap_fine_inputs
+from matcher.train.losses import LossConfig, offset_loss, total_loss
 from matcher.train.supervision import coarse_gt, fine_gt, fine_samples
 
 
@@ -24,13 +26,16 @@ class TrainStep(nn.Module):
     """Wraps a DeepMatcher; ``forward(batch, generator)`` returns the loss dict plus counters."""
 
     def __init__(self, model: nn.Module, loss_cfg: LossConfig | None = None, fine_percent: float = 0.2,
-                 fine_pad_min: int = 200, psi: float = 8.0) -> None:
+                 fine_pad_min: int = 200, psi: float = 8.0, refine_passes: int = 0,
+                 symmetric_fine: bool = False) -> None:
         super().__init__()
         self.model = model
         self.loss_cfg = loss_cfg or LossConfig()
         self.fine_percent = fine_percent
         self.fine_pad_min = fine_pad_min
         self.psi = psi
+        self.refine_passes = refine_passes  # extra FMM passes trained on re-centred windows (DeepMatcher.refine)
+        self.symmetric_fine = symmetric_fine  # also train the image-1 -> image-0 direction (w10)
 
     def forward(self, batch: dict, generator: torch.Generator | None = None) -> dict:
         m = self.model
@@ -46,8 +51,41 @@ class TrainStep(nn.Module):
         fine = m.forward_fine(coarse, b_ids, i_ids, j_ids)
         delta, valid, label = fine_gt(batch["w01"], batch["valid01"], b_ids, i_ids, j_ids, hw1_c, self.psi)
         losses = total_loss(conf, gt, None, fine["offset"], fine["confidence_logits"], delta, valid, label, self.loss_cfg)
+        if self.refine_passes or self.symmetric_fine:
+            self._refinement_losses(losses, coarse, batch, b_ids, i_ids, j_ids, fine["offset"], delta, label)
         losses["n_gt"] = gt.sum().detach().float() / gt.shape[0]
         losses["n_pred"] = torch.tensor(float(len(pred[0])) / gt.shape[0])
         losses["n_fine"] = torch.tensor(float(len(b_ids)))
         losses["frac_pos"] = label.float().mean().detach() if len(label) else torch.tensor(0.0)
         return losses
+
+    def _refinement_losses(self, losses: dict, coarse: dict, batch: dict, b_ids, i_ids, j_ids, offset0, delta0,
+                           label0) -> None:
+        """Add the offset losses of the refinement passes and of the reverse direction (``loss_r2``) in place.
+
+        Pass k > 1 sees the image-1 window re-centred on the detached estimate of pass k - 1 and regresses the
+        remaining offset to the ground truth, which is what ``DeepMatcher.refine`` runs at inference. Samples whose
+        remaining offset exceeds psi are left out, like the first pass's negatives.
+        """
+        m = self.model
+        s = float(m.config.offset_scale)
+        terms = []
+        runs = [(coarse, i_ids, j_ids, offset0, delta0, label0)]
+        if self.symmetric_fine:
+            swapped = swap_fine_inputs(coarse)
+            back = m.forward_fine(swapped, b_ids, j_ids, i_ids)
+            d_b, v_b, l_b = fine_gt(batch["w10"], batch["valid10"], b_ids, j_ids, i_ids, tuple(coarse["hw0_c"]), self.psi)
+            terms.append(offset_loss(back["offset"], d_b, l_b & v_b))
+            runs.append((swapped, j_ids, i_ids, back["offset"], d_b, l_b & v_b))
+        for co, ii, jj, off, delta, lab in runs:
+            target = (delta + token_centers(co["hw1_c"], device=jj.device)[jj]).detach()  # GT kpt in the moving image
+            kpt = target - delta + s * off.detach()
+            for _ in range(self.refine_passes):
+                nxt = m.forward_fine(co, b_ids, ii, jj, centers1=kpt)
+                rest = target - kpt
+                terms.append(offset_loss(nxt["offset"], rest, lab & (rest.norm(dim=-1) <= self.psi)))
+                kpt = kpt + s * nxt["offset"].detach()
+        lr2 = torch.stack(terms).mean()
+        losses["loss_r2"] = lr2
+        losses["loss"] = losses["loss"] + self.loss_cfg.beta * lr2
+

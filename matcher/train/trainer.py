@@ -44,7 +44,18 @@ def build_model(cfg: TrainConfig) -> tuple[nn.Module, object]:
     if cfg.model.init:
         sd = load_model_state(cfg.model.init)
         model.load_state_dict(sd)
+    for name in frozen_modules(model, cfg.model.freeze):
+        getattr(model, name).requires_grad_(False)
     return model, mcfg
+
+
+def frozen_modules(model: nn.Module, names) -> list[str]:
+    """Validated ``model.freeze`` names (top-level children of the DeepMatcher)."""
+    children = dict(model.named_children())
+    bad = [n for n in names or [] if n not in children]
+    if bad:
+        raise MatcherError(f"model.freeze: unknown module(s) {', '.join(map(str, bad))}; choose from {', '.join(children)}")
+    return list(names or [])
 
 
 def load_model_state(path: str | Path) -> dict:
@@ -223,7 +234,9 @@ class Trainer:
         torch.manual_seed(cfg.data.seed)
         self.model, self.mcfg = build_model(cfg)
         self.model.to(self.device)
-        self.step_mod = TrainStep(self.model, cfg.loss, cfg.train.fine_percent, cfg.train.fine_pad_min, cfg.train.psi)
+        self.frozen = frozen_modules(self.model, cfg.model.freeze)
+        self.step_mod = TrainStep(self.model, cfg.loss, cfg.train.fine_percent, cfg.train.fine_pad_min, cfg.train.psi,
+                                  refine_passes=self.mcfg.fine_passes - 1, symmetric_fine=self.mcfg.symmetric_fine)
         self.wrapped = ddp.wrap(self.step_mod, self.device) if self.world > 1 else self.step_mod
         self.opt = make_optimizer(self.model, cfg)
         self.sched = torch.optim.lr_scheduler.LambdaLR(self.opt, lr_lambda(cfg))
@@ -300,6 +313,8 @@ class Trainer:
     def train_step(self, batch: dict) -> dict:
         """Forward, backward, clip, optimiser and scheduler step; returns float metrics."""
         self.model.train()
+        for name in self.frozen:
+            getattr(self.model, name).eval()
         batch = _to(batch, self.device)
         self.opt.zero_grad(set_to_none=True)
         with self.autocast():

@@ -2,7 +2,8 @@
 
 Per source: number of coarse mutual-NN matches, fraction within one coarse cell of the GT cell (and exact cell),
 final matches after the FMM (c ≥ τ_c), their reprojection error against the GT warp (median, fraction < 1/3/5 px),
-and the same error of the bare cell centres, which shows what the FMM adds.
+and the same error of the bare cell centres, which shows what the FMM adds. Fine matches come from
+``DeepMatcher.refine``, so refinement passes and the symmetric mode are measured as inference runs them.
 """
 
 from __future__ import annotations
@@ -15,6 +16,26 @@ from matcher.train.supervision import STRIDE, cell_index
 
 def _xy(idx: torch.Tensor, wc: int) -> torch.Tensor:
     return torch.stack([idx % wc, torch.div(idx, wc, rounding_mode="floor")], -1)
+
+
+def warp_at(w01: torch.Tensor, valid01: torch.Tensor, b: torch.Tensor, p: torch.Tensor, hw0_c: tuple[int, int]):
+    """GT image-1 position of image-0 points ``p`` [K,2]: bilinear in the per-token warp ``w01`` [B,N0,2].
+
+    Exact at token centres; elsewhere valid only where all four surrounding tokens are (returns warp, valid).
+    """
+    hc, wc = int(hw0_c[0]), int(hw0_c[1])
+    g = (p.float() - (STRIDE - 1) / 2) / STRIDE
+    x0, y0 = torch.floor(g[:, 0]).long(), torch.floor(g[:, 1]).long()
+    fx, fy = g[:, 0] - x0, g[:, 1] - y0
+    out = torch.zeros_like(g)
+    ok = torch.ones(len(p), dtype=torch.bool, device=p.device)
+    for dx, dy, wt in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)), (0, 1, (1 - fx) * fy), (1, 1, fx * fy)):
+        xx, yy = x0 + dx, y0 + dy
+        inside = (xx >= 0) & (xx < wc) & (yy >= 0) & (yy < hc)
+        n = yy.clamp(0, hc - 1) * wc + xx.clamp(0, wc - 1)
+        ok &= (inside & valid01[b, n]) | (wt == 0)
+        out += wt[:, None] * w01[b, n].float()
+    return out, ok
 
 
 @torch.no_grad()
@@ -47,13 +68,14 @@ def evaluate_batches(model: torch.nn.Module, batches: list[dict], autocast_ctx, 
         within1 += int((v & (cheb <= 1)).sum())
         exact += int((v & (cheb == 0)).sum())
         with autocast_ctx():
-            fine = model.forward_fine(coarse, b, i, j)
+            fine = model.refine(coarse, b, i, j)
         c = fine["confidence"].float()
-        keep = (c >= tau_c) & v
+        w_fine, v_fine = warp_at(batch["w01"].to(conf.device), batch["valid01"].to(conf.device), b,
+                                 fine["kpts0"].float(), tuple(coarse["hw0_c"]))
+        keep = (c >= tau_c) & v & v_fine
         pb = torch.stack([STRIDE * (j % wc1).float() + 3.5, STRIDE * torch.div(j, wc1, rounding_mode="floor").float() + 3.5], -1)
-        k1 = pb + 4.0 * fine["offset"].float()
         n_final += int((c >= tau_c).sum())
-        errs_fine.append((k1 - w).norm(dim=-1)[keep].cpu().numpy())
+        errs_fine.append((fine["kpts1"].float() - w_fine).norm(dim=-1)[keep].cpu().numpy())
         errs_cell.append((pb - w).norm(dim=-1)[keep].cpu().numpy())
     model.train(was)
     ef = np.concatenate(errs_fine) if errs_fine else np.zeros(0)

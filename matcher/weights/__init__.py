@@ -1,4 +1,7 @@
-"""Shipped DeepMatcher weights: ``manifest.json`` beside this file maps preset -> {"file", "sha256"}.
+"""Shipped DeepMatcher weights: ``manifest.json`` beside this file maps preset -> {"file", "sha256"[, "inference"]}.
+
+``"inference"`` holds MatcherConfig inference settings measured best for those weights (e.g. the refinement passes,
+docs/matcher.md); ``load_model`` applies them under the caller's overrides, so weights need no re-export for them.
 
 ``"default_preset"`` names the best shipped model (what ``load_model()`` gives); it falls back to deepmatcher-cpu.
 """
@@ -58,13 +61,28 @@ def shipped_weights(preset: str, path: Path = MANIFEST) -> Path | None:
     return file
 
 
-def register_weights(preset: str, file: str | os.PathLike, make_default: bool = False, path: Path = MANIFEST) -> dict:
-    """Add (or replace) the manifest entry for ``preset`` -> ``file`` (a file inside this folder); atomic write."""
+def shipped_inference(preset: str, path: Path = MANIFEST) -> dict:
+    """The manifest's inference settings for the weights shipped for ``preset`` ({} if none)."""
+    entry = read_manifest(path).get(preset) or {}
+    inference = entry.get("inference", {}) if isinstance(entry, dict) else {}
+    if not isinstance(inference, dict):
+        raise MatcherError(f"{path}: entry '{preset}': 'inference' must be an object of MatcherConfig settings")
+    return dict(inference)
+
+
+def register_weights(preset: str, file: str | os.PathLike, make_default: bool = False, path: Path = MANIFEST,
+                     inference: dict | None = None) -> dict:
+    """Add (or replace) the manifest entry for ``preset`` -> ``file`` (a file inside this folder); atomic write.
+
+    ``inference``: settings to apply when the file is loaded as shipped weights (none = the file's own config).
+    """
     file = Path(file).resolve()
     if file.parent != path.parent.resolve():
         raise MatcherError(f"{file}: shipped weights must live in {path.parent}")
     data = read_manifest(path)
     data[preset] = {"file": file.name, "sha256": sha256_file(file)}
+    if inference:
+        data[preset]["inference"] = dict(inference)
     if make_default:
         data["default_preset"] = preset
     write_atomic(path, lambda tmp: Path(tmp).write_text(json.dumps(data, indent=2, sort_keys=True) + "\n"))
