@@ -8,7 +8,7 @@ and the numbers model selection may use; the real evaluation sets are for ``apps
 
 Usage::
 
-    python -m apps.eval_fine --config configs/train_cpu_hr.yaml --checkpoint matcher/weights/deepmatcher-cpu-v4.pt \\
+    python -m apps.eval_fine --config configs/train_cpu_refine.yaml --checkpoint matcher/weights/deepmatcher-cpu-v4.pt \\
         [--val-pairs 8] [--passes 1,2] [--out runs/eval7/fine_v4.json]
 """
 
