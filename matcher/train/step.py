@@ -78,8 +78,9 @@ class TrainStep(nn.Module):
             terms.append(offset_loss(back["offset"], d_b, l_b & v_b))
             runs.append((swapped, j_ids, i_ids, back["offset"], d_b, l_b & v_b))
         for co, ii, jj, off, delta, lab in runs:
-            target = (delta + token_centers(co["hw1_c"], device=jj.device)[jj]).detach()  # GT kpt in the moving image
-            kpt = target - delta + s * off.detach()
+            centres = token_centers(co["hw1_c"], device=jj.device)[jj]  # of the windows in the moving image
+            target = (centres + delta).detach()  # ground-truth kpt there
+            kpt = centres + s * off.detach()
             for _ in range(self.refine_passes):
                 nxt = m.forward_fine(co, b_ids, ii, jj, centers1=kpt)
                 rest = target - kpt

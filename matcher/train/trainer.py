@@ -234,7 +234,7 @@ class Trainer:
         torch.manual_seed(cfg.data.seed)
         self.model, self.mcfg = build_model(cfg)
         self.model.to(self.device)
-        self.frozen = frozen_modules(self.model, cfg.model.freeze)
+        self.frozen = list(cfg.model.freeze or [])  # validated and applied by build_model
         self.step_mod = TrainStep(self.model, cfg.loss, cfg.train.fine_percent, cfg.train.fine_pad_min, cfg.train.psi,
                                   refine_passes=self.mcfg.fine_passes - 1, symmetric_fine=self.mcfg.symmetric_fine)
         self.wrapped = ddp.wrap(self.step_mod, self.device) if self.world > 1 else self.step_mod
