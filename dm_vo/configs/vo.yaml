@@ -1,8 +1,9 @@
 # dm-vo run: visual odometry configuration. Every key is optional; missing keys keep the defaults of
 # dm_vo.vo_runner.VOConfig (this file lists them all). Use with: dm-vo run SOURCE --config my_vo.yaml
 #
-# matcher: sift until trained DeepMatcher weights ship (then deepmatcher); matcher_options go to the matcher
-#   (VO defaults for sift: contrast_threshold 0.01, see dm_vo.vo_runner.VO_MATCHER_DEFAULTS).
+# matcher: auto (DeepMatcher on a GPU or a CPU with bf16 matrix units once its weights are validated for VO,
+#   else sift; docs/vo.md "Automatic matcher choice"), sift, deepmatcher, orb or xfeat; matcher_options go to
+#   the matcher chosen (VO defaults for sift: contrast_threshold 0.01, see dm_vo.vo_runner.VO_MATCHER_DEFAULTS).
 # frontend: keyframe policy (kf_*), tracking loss (min_track_inliers, max_lost_frames, blank_std, blur_ratio),
 #   depth use, monocular initialisation and triangulation, relocalization (reloc_*): a frame no recent
 #   keyframe tracks is relocalized against ALL earlier keyframes (global-descriptor retrieval of the
@@ -22,7 +23,7 @@
 # rerun: recording.rrd content (trajectory and keyframes logged as segment entities of strip_segment_points,
 #   so each frame re-logs at most one segment; image_every N: the recording's RSS grows ~2-4 MB per 1000 logged
 #   images, so raise it for very long runs; docs/vo.md "Performance"). map: map.db content. loop_closure: optional loop detector (dm_vo.reloc).
-matcher: sift
+matcher: auto
 matcher_options: {}
 frontend:
   recent_keyframes: 2
@@ -38,6 +39,11 @@ frontend:
   use_depth: true
   depth_min: 0.05
   depth_max: 50.0
+  # Per-frame depth validity: below this fraction of pixels finite and in [depth_min, depth_max] a frame's depth
+  # is not usable (NaN/inf, all zero, wrong unit). Until the first keyframe such frames start a monocular run
+  # (RGB-D from the first frame with usable depth); in an RGB-D run they are tracked against depth keyframes and
+  # become keyframes with triangulated metric points; they cannot start a segment (reported as lost).
+  min_depth_fraction: 0.1
   mono_init_parallax_deg: 2.0
   mono_init_max_frames: 60
   mono_init_baseline: 1.0
@@ -113,4 +119,38 @@ map:
 loop_closure:
   enabled: false
   options: {}
+# local_ba: sliding-window bundle adjustment after every new keyframe (dm_vo.local_ba, docs/vo.md "Local bundle
+#   adjustment"). The inlier matches of the keyframe edges become multi-view tracks (cell_px grid, merge_px: keypoints
+#   of one image this close are one observation); the newest `window` keyframes are optimised, the older ones that
+#   see their landmarks held fixed. Projection factors (sigma_px) and, with depth, range factors (depth_sigma x z^2 at
+#   depth z) under a robust kernel (cauchy|huber, kernel_k); gates from init_gate_px down to outlier_px (each solve
+#   at most max_iters Levenberg-Marquardt iterations, stopping at rel_error_tol); at most max_landmarks (longest tracks
+#   first). Monocular with a single fixed pose: its distance to the next keyframe is held (scale_sigma, relative).
+#   Results enter the pose graph as edges between consecutive keyframes, sigmas from the shared landmarks x
+#   edge_sigma_scale. min_observations: a keyframe seen by fewer is not refined.
+local_ba:
+  enabled: false
+  window: 8
+  cell_px: 2.0
+  merge_px: 1.5
+  min_views: 2
+  max_landmarks: 800
+  kernel: cauchy
+  kernel_k: 1.0
+  sigma_px: 1.0
+  depth_sigma: 0.003
+  min_tri_angle_deg: 1.0
+  init_gate_px: 15.0
+  outlier_px: 3.0
+  max_iters: 10
+  rel_error_tol: 0.001
+  min_observations: 30
+  fixed_sigma: 1.0e-06
+  scale_sigma: 0.001
+  weak_prior_sigma_rot: 0.1
+  weak_prior_sigma_trans: 0.5
+  edge_sigma_scale: 0.5
 max_frames: 0
+# Frames whose long side exceeds max_image_side pixels are downscaled (intrinsics and depth with them) with a
+# warning, bounding memory and time per frame; 0 = never. Frames above 100 MPix are refused with an error.
+max_image_side: 2048
