@@ -1,16 +1,19 @@
-"""Matcher benchmark (not a test): DeepMatcher vs kornia's LoFTR, matmul roofline, SlimFormer linear scaling.
+"""Matcher benchmark (not a test): refinement overhead of the shipped weights on a real pair, DeepMatcher vs
+kornia's LoFTR, matmul roofline, SlimFormer linear scaling.
 
 All timings come from one process with runs alternated across configurations (so background load hits them
 alike). Weights are random for both networks (speed does not depend on them, except through the number K of
 coarse matches, which is reported; the FMM adds ~31.5 M MACs per match for the paper presets).
 
     python -m apps.cli bench matcher --sizes 640x480 320x240 --dtypes fp32 bf16 --repeats 3
+    python -m apps.cli bench matcher --refinement-only --threads 1     # refinement overhead only
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import time
@@ -134,13 +137,134 @@ def slimformer_scaling(dim: int, tokens: int, dtype: torch.dtype, reps: int) -> 
     return {f: statistics.median(v) for f, v in times.items()}
 
 
+def data_root() -> Path | None:
+    """``$DMVO_DATA`` or ``../shared/data`` beside the checkout, if present."""
+    env = os.environ.get("DMVO_DATA")
+    for root in ([Path(env)] if env else []) + [Path(__file__).resolve().parents[2] / "shared" / "data"]:
+        if root.is_dir():
+            return root
+    return None
+
+
+def real_pair(w: int, h: int) -> tuple[np.ndarray, np.ndarray, str]:
+    """Two frames 1/3 s apart of TUM fr1 xyz (else fr2 desk) when the shared data is there, else a synthetic pair
+    (a textured image and a slightly rotated, shifted copy); resized to w x h. Returns (img0, img1, description)."""
+    import cv2
+
+    root = data_root()
+    for seq, gap in (("tum_fr1_xyz", 10), ("tum_fr2_desk", 3)):
+        frames = sorted((root / seq / "rgb").glob("*.*g")) if root else []
+        if len(frames) > gap:
+            imgs = [cv2.resize(cv2.imread(str(f)), (w, h), interpolation=cv2.INTER_AREA) for f in (frames[0], frames[gap])]
+            return imgs[0], imgs[1], f"{seq} {frames[0].name} / {frames[gap].name}"
+    img = (test_image(w, h, 0)[0, 0].numpy() * 255).astype(np.uint8)
+    warp = cv2.getRotationMatrix2D((w / 2, h / 2), 4.0, 1.03)
+    warp[:, 2] += (9.0, -5.0)
+    return img, cv2.warpAffine(img, warp, (w, h), borderMode=cv2.BORDER_REFLECT), "synthetic (no shared data found)"
+
+
+def cpu_features() -> dict:
+    """The CPU's bf16 matrix features (from /proc/cpuinfo) and torch's CPU capability."""
+    flags: set[str] = set()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("flags"):
+                flags = set(line.split(":", 1)[1].split())
+                break
+    except OSError:
+        pass
+    wanted = ("amx_bf16", "amx_tile", "avx512_bf16", "avx512f", "avx2")
+    return {"torch_capability": torch.backends.cpu.get_cpu_capability(), **{f: f in flags for f in wanted}}
+
+
+def refinement_overhead(w: int, h: int, repeats: int, precision: str, console: Console) -> dict:
+    """match() with the shipped refinement vs the paper's single FMM pass, and the stage times, on one real pair
+    with the shipped weights; runs alternated. Ratios from wall time and from this process's CPU time (the
+    latter is less disturbed when other processes share the cores)."""
+    from dataclasses import replace
+
+    from matcher import load_model
+    from matcher.refine import refine_fast
+
+    img0, img1, what = real_pair(w, h)
+    over = {"resolution": [w, h]}
+    shipped = load_model(overrides=over, precision=precision)
+    paper = load_model(overrides={**over, "fine_passes": 1, "symmetric_fine": False}, precision=precision)
+    net, cfg = shipped.net, shipped.config
+    one = replace(cfg, fine_passes=1, symmetric_fine=False)
+
+    def stages() -> dict:
+        out = {}
+        with torch.inference_mode(), shipped._autocast():
+            t = _clock()
+            f0, f1 = shipped.extract(img0), shipped.extract(img1)
+            enc = [{"feat_c": f.feat_c, "feat_f": f.feat_f, "hw_c": f.hw_c, "hw_i": f.hw_i} for f in (f0, f1)]
+            coarse = net.coarse_from_encoded(*enc)
+            b, i, j = net.select_matches(coarse["conf_matrix"])
+            out["coarse"] = _clock(t)
+            net.config = one
+            t = _clock()
+            net.refine(coarse, b, i, j)
+            out["one_pass"] = _clock(t)
+            t = _clock()
+            refine_fast(net, coarse, b, i, j)
+            out["one_pass_new_code"] = _clock(t)
+            net.config = cfg
+            t = _clock()
+            net.refine(coarse, b, i, j)
+            out["shipped_refine"] = _clock(t)
+        return out
+
+    runs = {"match_shipped": lambda: len(shipped.match(img0, img1)["kpts0"]),
+            "match_paper": lambda: len(paper.match(img0, img1)["kpts0"])}
+    k = {name: f() for name, f in runs.items()}  # warm-up (fused weights, tables)
+    stages()
+    times: dict[str, list[tuple[float, float]]] = {}
+    for _ in range(repeats):
+        for name, f in runs.items():
+            t = _clock()
+            f()
+            times.setdefault(name, []).append(_clock(t))
+        for name, v in stages().items():
+            times.setdefault(name, []).append(v)
+    med = {name: (statistics.median(x[0] for x in v), statistics.median(x[1] for x in v)) for name, v in times.items()}
+    ratio = [med["match_shipped"][c] / med["match_paper"][c] for c in (0, 1)]
+    ratio_new = [(med["coarse"][c] + med["shipped_refine"][c]) / (med["coarse"][c] + med["one_pass_new_code"][c])
+                 for c in (0, 1)]
+    rec = {"pair": what, "size": [w, h], "precision": str(shipped.dtype).replace("torch.", ""),
+           "settings": {"fine_passes": cfg.fine_passes, "symmetric_fine": cfg.symmetric_fine}, "matches": k,
+           "median_wall_cpu_s": med, "overhead_ratio_wall_cpu": ratio, "overhead_ratio_vs_new_single_pass": ratio_new,
+           "cpu": cpu_features(), "threads": torch.get_num_threads()}
+    table = Table(title=f"refinement overhead, shipped weights, {what} at {w}x{h}, {rec['precision']}")
+    for col in ("step", "wall s", "CPU s"):
+        table.add_column(col, justify="right" if col != "step" else "left")
+    for name in ("match_shipped", "match_paper", "coarse", "one_pass", "one_pass_new_code", "shipped_refine"):
+        table.add_row(name, f"{med[name][0]:.3f}", f"{med[name][1]:.3f}")
+    console.print(table)
+    console.print(
+        f"refinement overhead match(shipped: {cfg.fine_passes} passes, symmetric {cfg.symmetric_fine}) / match(paper: "
+        f"coarse + one fine pass) = {ratio[0]:.2f}x wall, {ratio[1]:.2f}x CPU time (target <= 1.3x); against the "
+        f"inference path's own single pass {ratio_new[0]:.2f}x / {ratio_new[1]:.2f}x; {k['match_shipped']} matches; "
+        f"precision {rec['precision']}, CPU features {rec['cpu']}, threads {rec['threads']}"
+    )
+    return rec
+
+
+def _clock(start: tuple[float, float] | None = None) -> tuple[float, float]:
+    """(wall, process CPU) seconds now, or elapsed since ``start``."""
+    now = (time.perf_counter(), time.process_time())
+    return now if start is None else (now[0] - start[0], now[1] - start[1])
+
+
 def _size(s: str) -> tuple[int, int]:
     w, h = s.lower().split("x")
     return int(w), int(h)
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="dm-vo bench matcher", description=__doc__.split("\n")[0])
+    from apps.user_errors import OneLineArgumentParser  # usage errors on one line
+
+    p = OneLineArgumentParser(prog="dm-vo bench matcher", description=__doc__.split("\n")[0])
     p.add_argument("--preset", default="deepmatcher", help="DeepMatcher preset to compare (default: deepmatcher)")
     p.add_argument("--sizes", nargs="+", default=["640x480", "320x240"], help="WxH sizes")
     p.add_argument("--dtypes", nargs="+", default=["fp32", "bf16"], choices=sorted(DTYPES))
@@ -149,10 +273,25 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-loftr", action="store_true", help="skip kornia's LoFTR")
     p.add_argument("--layer-reps", type=int, default=5, help="timed runs per token count of the SlimFormer layer")
     p.add_argument("--json", default=None, help="write all figures to this JSON file")
+    p.add_argument("--refine-size", default="640x480", help="WxH of the refinement-overhead run (default 640x480)")
+    p.add_argument("--refine-repeats", type=int, default=3, help="timed rounds of the refinement-overhead run")
+    p.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16"],
+                   help="precision of the refinement-overhead run (shipped weights; default auto)")
+    p.add_argument("--no-refinement", action="store_true", help="skip the refinement-overhead run")
+    p.add_argument("--refinement-only", action="store_true",
+                   help="only the refinement-overhead run (no LoFTR / random-weight speed table)")
     args = p.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
     console = Console()
+    refinement = None
+    if not args.no_refinement:
+        refinement = refinement_overhead(*_size(args.refine_size), args.refine_repeats, args.precision, console)
+    if args.refinement_only:
+        if args.json:
+            _write_json(Path(args.json), {"refinement": refinement})
+            console.print(f"wrote {args.json}")
+        return 0
     hw = {
         "cpu": platform.processor() or platform.machine(),
         "cpu_capability": torch.backends.cpu.get_cpu_capability(),
@@ -228,14 +367,17 @@ def main(argv: list[str] | None = None) -> int:
         pass
     if args.json:
         out = {"hardware": hw, "matmul_gflops": gflops, "runs": results, "slimformer_layer_s": scaling,
-               "preset": args.preset}
-        path = Path(args.json)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp")
-        tmp.write_text(json.dumps(out, indent=2))
-        tmp.replace(path)
-        console.print(f"wrote {path}")
+               "preset": args.preset, "refinement": refinement}
+        _write_json(Path(args.json), out)
+        console.print(f"wrote {args.json}")
     return 0
+
+
+def _write_json(path: Path, data: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(data, indent=2))
+    tmp.replace(path)
 
 
 if __name__ == "__main__":

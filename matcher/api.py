@@ -1,7 +1,10 @@
 """Inference API: ``load_model()`` and ``MatcherModel`` (numpy images in, numpy matches out).
 
-Pre-processing: the image is converted to grayscale and resized (aspect kept) to fit the preset's working
-resolution (W, H) -- swapped to (H, W) for portrait images -- with both sides rounded to multiples of 8.
+Pre-processing: the image is converted to grayscale and resized keeping its aspect ratio. With
+``config.input_long_side`` set (the shipped weights set it to the size they were validated at, 640) the long
+side is scaled down to it, never up; otherwise the image is fitted into the ``resolution`` box (W, H) -- swapped to
+(H, W) for portrait images. Both sides are rounded to multiples of 8, the coarse stride (the backbone's deepest
+stage is 1/8 and its FPN upsamples by exactly 2, so nothing needs more).
 Keypoints are mapped back to the original pixels with p_orig = (p + 0.5) * s - 0.5, s = original / resized per axis.
 """
 
@@ -59,8 +62,15 @@ def bf16_faster_on_cpu() -> bool:
     return _BF16_FASTER
 
 
-def working_size(width: int, height: int, resolution: tuple[int, int]) -> tuple[int, int]:
-    """Network input (w, h): fit (width, height) into the preset box keeping aspect, sides multiples of 8."""
+def working_size(width: int, height: int, resolution: tuple[int, int], long_side: int = 0) -> tuple[int, int]:
+    """Network input (w, h) for a ``width`` x ``height`` image, aspect kept, sides multiples of 8.
+
+    ``long_side`` > 0: the long side becomes ``long_side`` when the image is larger (never upsampled: that adds
+    no detail and costs the square of the factor); 0: the image is fitted into the ``resolution`` box.
+    """
+    if long_side > 0:
+        s = min(1.0, long_side / max(width, height))
+        return max(8, int(round(width * s / 8)) * 8), max(8, int(round(height * s / 8)) * 8)
     bw, bh = resolution
     if height > width and bw > bh:
         bw, bh = bh, bw
@@ -136,11 +146,15 @@ class MatcherModel:
             return contextlib.nullcontext()
         return torch.autocast(device_type=self.device.type, dtype=self.dtype)
 
+    def input_size(self, width: int, height: int) -> tuple[int, int]:
+        """Network input (w, h) this model uses for a ``width`` x ``height`` image (see ``working_size``)."""
+        return working_size(width, height, self.config.resolution, self.config.input_long_side)
+
     def preprocess(self, image: np.ndarray) -> tuple[torch.Tensor, tuple[int, int], tuple[float, float]]:
         """uint8 image -> ([1,1,h,w] float in [0,1] on the device, original (W,H), scale (sx, sy))."""
         gray = to_gray(image)
         H, W = gray.shape
-        w, h = working_size(W, H, self.config.resolution)
+        w, h = self.input_size(W, H)
         if (w, h) != (W, H):
             interp = cv2.INTER_AREA if w < W else cv2.INTER_LINEAR
             gray = cv2.resize(gray, (w, h), interpolation=interp)
@@ -192,13 +206,21 @@ def load_model(
 ) -> MatcherModel:
     """Build a DeepMatcher for inference.
 
-    preset: a name in configs/matcher/ or a YAML path; None = the best shipped model (manifest "default_preset").
+    preset: a name in matcher/presets/ or a YAML path; None = the best shipped model (manifest "default_preset").
     weights: "default" = the weights shipped for the preset (random, with a warning, until some ship);
              a checkpoint path; None = random initialisation. The checkpoint's preset must match ``preset``.
     precision: "auto" (CPU: bf16 autocast only if it is measured faster here; CUDA: bf16, else fp16), "fp32",
-               "bf16", "fp16" (CUDA only). overrides: inference settings (thresholds, resolution, fine_passes,
-               symmetric_fine) to change; shipped weights first take the manifest's "inference" settings.
+               "bf16", "fp16" (CUDA only). overrides: inference settings (thresholds, resolution, input_long_side,
+               fine_passes, symmetric_fine) to change; shipped weights first take the manifest's "inference" settings.
+
+    Input size: images of any size are accepted. The shipped weights' manifest sets ``input_long_side`` (640, the
+    size they were validated at): an image keeps its aspect ratio and a long side above 640 is scaled down to it
+    (960x540 -> 640x360; 640x480 runs as is; smaller images are not upsampled), sides rounded to multiples of 8.
+    ``overrides={"resolution": [W, H]}`` instead fits every image into that box (turned for portrait images), as
+    presets without shipped weights always do; keypoints always come back in the original image's pixels.
     """
+    if overrides and "resolution" in overrides and "input_long_side" not in overrides:
+        overrides = {**overrides, "input_long_side": 0}  # an explicit box replaces the weights' long-side rule
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise MatcherError(f"matcher: device '{device}' requested but CUDA is not available; use device='cpu'")
     path: Path | None = None

@@ -1,4 +1,5 @@
-"""MatcherConfig: everything a DeepMatcher preset varies, and preset loading from ``configs/matcher/*.yaml``."""
+"""MatcherConfig: everything a DeepMatcher preset varies, and preset loading from ``matcher/presets/*.yaml``
+(package data, so an installed wheel finds them)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import yaml
 
 from matcher.errors import MatcherError
 
-PRESET_DIR = Path(__file__).resolve().parents[1] / "configs" / "matcher"
+PRESET_DIR = Path(__file__).resolve().parent / "presets"
 
 
 @dataclass
@@ -46,6 +47,9 @@ class MatcherConfig:
     symmetric_fine: bool = False  # also refine image 1 -> 0 and average the two correspondences (ours)
     # Inference
     resolution: tuple[int, int] = (640, 480)  # working (W, H), multiples of 8
+    # >0: the input keeps the image's aspect ratio, long side scaled down to this (never up), sides rounded to
+    # multiples of 8; 0: fit the ``resolution`` box. Shipped weights set it to the size they were validated at.
+    input_long_side: int = 0
 
     def __post_init__(self) -> None:
         self.backbone_widths = tuple(int(v) for v in self.backbone_widths)  # type: ignore[assignment]
@@ -55,9 +59,11 @@ class MatcherConfig:
 
     def validate(self) -> None:
         """Raise MatcherError on a config the network cannot be built from."""
-        where = f"matcher config '{self.name}'"
+        where = f"matcher config '{_one_line(self.name)}'"
         if len(self.backbone_widths) != 3:
             raise MatcherError(f"{where}: backbone_widths needs 3 values; got {list(self.backbone_widths)}")
+        if not self.ftm_kernels:
+            raise MatcherError(f"{where}: ftm_kernels needs at least one kernel size; got []")
         if self.coarse_dim % len(self.ftm_kernels) or self.coarse_dim % 4:
             raise MatcherError(f"{where}: coarse_dim {self.coarse_dim} must divide by 4 and by the FTM branch count")
         if self.fine_dim % 4:
@@ -68,6 +74,8 @@ class MatcherConfig:
             raise MatcherError(f"{where}: fine_window must be 5 (the 1/8 -> 1/2 crop geometry fixes it)")
         if len(self.resolution) != 2 or any(v <= 0 or v % 8 for v in self.resolution):
             raise MatcherError(f"{where}: resolution must be (W, H), positive multiples of 8; got {self.resolution}")
+        if int(self.input_long_side) != self.input_long_side or self.input_long_side < 0 or self.input_long_side % 8:
+            raise MatcherError(f"{where}: input_long_side must be 0 or a positive multiple of 8; got {self.input_long_side}")
         if int(self.fine_passes) != self.fine_passes or self.fine_passes < 1:
             raise MatcherError(f"{where}: fine_passes must be an integer >= 1; got {self.fine_passes}")
         if self.num_units < 0 or self.fine_units < 0:
@@ -86,13 +94,19 @@ class MatcherConfig:
     @classmethod
     def from_dict(cls, d: dict[str, Any], where: str = "matcher config") -> "MatcherConfig":
         known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
+        unknown = sorted(set(d) - known, key=str)
         if unknown:
-            raise MatcherError(f"{where}: unknown key(s) {', '.join(unknown)}; valid keys: {', '.join(sorted(known))}")
+            shown = ", ".join(map(_one_line, unknown))
+            raise MatcherError(f"{where}: unknown key(s) {shown}; valid keys: {', '.join(sorted(known))}")
         try:
             return cls(**d)
-        except (TypeError, ValueError) as e:
+        except (TypeError, ValueError, ArithmeticError) as e:
             raise MatcherError(f"{where}: {e}") from None
+
+
+def _one_line(text: Any) -> str:
+    """A name or key from a user's file for a one-line message: control characters (newlines, ...) escaped."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(text))
 
 
 def available_presets() -> list[str]:
@@ -100,7 +114,7 @@ def available_presets() -> list[str]:
 
 
 def load_preset(name_or_path: str | Path = "deepmatcher", overrides: dict | None = None) -> MatcherConfig:
-    """Load ``configs/matcher/<name>.yaml`` (or a YAML path) merged over the defaults, then ``overrides``."""
+    """Load ``matcher/presets/<name>.yaml`` (or a YAML path) merged over the defaults, then ``overrides``."""
     s = str(name_or_path)
     path = Path(s)
     if not (s.endswith((".yaml", ".yml")) or path.is_file()):
@@ -109,7 +123,7 @@ def load_preset(name_or_path: str | Path = "deepmatcher", overrides: dict | None
             raise MatcherError(f"unknown matcher preset '{s}'; choose one of {', '.join(available_presets())} or a YAML path")
     try:
         data = yaml.safe_load(path.read_text()) or {}
-    except (OSError, yaml.YAMLError) as e:
+    except (OSError, yaml.YAMLError, UnicodeDecodeError) as e:
         raise MatcherError(f"{path}: cannot read preset ({type(e).__name__}); check the file") from None
     if not isinstance(data, dict):
         raise MatcherError(f"{path}: a preset must be a YAML mapping of MatcherConfig keys")

@@ -16,8 +16,11 @@ from matcher.fine import FineHead, crop_windows, sample_windows
 from matcher.ftm import FeatureTransition
 from matcher.fusion import cached, module_key, use_fast_path
 from matcher.geometry import token_centers, token_grid, window_offsets
+from matcher.refine import refine_fast
 from matcher.rope import RoPE2D
 from matcher.slimformer import SlimFormerStack
+
+FINE_BUCKET = 32  # inference pads the match count to a multiple of this (match_coarse)
 
 
 class DeepMatcher(nn.Module):
@@ -176,6 +179,8 @@ class DeepMatcher(nn.Module):
         cancel. Inference-time only; see docs/matcher.md ("Refinement passes") for what it measured.
         """
         c = self.config
+        if (c.fine_passes > 1 or c.symmetric_fine) and use_fast_path(self):
+            return refine_fast(self, coarse, b_ids, i_ids, j_ids)  # same maths, shared work (matcher/refine.py)
         fine = self.forward_fine(coarse, b_ids, i_ids, j_ids)
         kpts0, kpts1 = self._fine_passes(coarse, b_ids, i_ids, j_ids, fine["offset"])
         if c.symmetric_fine:
@@ -203,7 +208,17 @@ class DeepMatcher(nn.Module):
         """Selection, fine refinement and the final outputs from a ``forward_coarse``/``coarse_from_encoded`` dict."""
         c = self.config
         b_ids, i_ids, j_ids = self.select_matches(coarse["conf_matrix"])
-        fine = self.refine(coarse, b_ids, i_ids, j_ids)
+        k = len(b_ids)
+        if use_fast_path(self) and k % FINE_BUCKET:
+            # Inference: every match count makes new matmul shapes in the fine stage, and oneDNN / torch keep
+            # kernels per shape (bf16 on AMX: ~0.3-0.6 MB each, RSS grew ~12 MB per VO frame). Repeating the last
+            # match up to a multiple of FINE_BUCKET bounds the shapes; windows are refined independently, so the
+            # first k results are unchanged.
+            pad = FINE_BUCKET - k % FINE_BUCKET
+            fine = self.refine(coarse, *(torch.cat([t, t[-1:].expand(pad)]) for t in (b_ids, i_ids, j_ids)))
+            fine = {name: v[:k] for name, v in fine.items()}
+        else:
+            fine = self.refine(coarse, b_ids, i_ids, j_ids)
         mconf = coarse["conf_matrix"][b_ids, i_ids, j_ids]
         keep = fine["confidence"] >= c.confidence_threshold
         conf = fine["confidence"]

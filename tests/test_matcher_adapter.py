@@ -81,3 +81,27 @@ def test_draw_matches_colours_by_confidence():
     assert np.array_equal(img[20, 30], cols[1])  # the high-confidence keypoint dot has its colour
     assert np.array_equal(img[5, 55], cols[0])  # the low-confidence one in image B (shifted by A's width)
     assert draw_matches(a, b, k0[:0], k1[:0], conf[:0]).sum() == 0
+
+
+def test_adapter_reports_the_input_size_used(ckpt):
+    m = create_matcher("deepmatcher", weights=str(ckpt), precision="fp32")
+    m.extract(np.random.default_rng(4).integers(0, 256, (120, 160), dtype=np.uint8))
+    info = m.run_info()
+    assert info["input_sizes"] == [{"image": [160, 120], "network_input": [88, 64]}]
+    assert info["resolution_box"] == [96, 64] and info["input_long_side"] is None and info["precision"] == "float32"
+    assert m.input_size(160, 120) == (88, 64)
+
+
+def test_adapter_returns_freed_memory_after_each_matching(ckpt, monkeypatch):
+    import platform
+
+    import dm_vo.matchers.deepmatcher as dm
+
+    calls = []
+    monkeypatch.setattr(dm, "release_freed_memory", lambda: calls.append(1) or True)
+    image = np.random.default_rng(5).integers(0, 256, (64, 96), dtype=np.uint8)
+    create_matcher("deepmatcher", weights=str(ckpt), precision="fp32").match(image, image)
+    create_matcher("deepmatcher", weights=str(ckpt), precision="fp32", release_memory=False).match(image, image)
+    assert calls == [1]
+    monkeypatch.undo()
+    assert dm.release_freed_memory() is (platform.libc_ver()[0] == "glibc")

@@ -120,3 +120,57 @@ def test_load_model_errors():
         load_model("deepmatcher-cpu", weights=None, overrides={"bogus": 1})
     with pytest.raises(MatcherError, match="precision"):
         load_model("deepmatcher-cpu", weights=None, precision="int8")
+
+
+def test_long_side_rule_keeps_the_aspect_and_never_upsamples():
+    box = (320, 240)  # ignored when a long side is given
+    assert working_size(640, 480, box, 640) == (640, 480)
+    assert working_size(960, 540, box, 640) == (640, 360)  # the landscape video
+    assert working_size(540, 960, box, 640) == (360, 640)  # portrait keeps portrait
+    assert working_size(1296, 968, box, 640) == (640, 480)  # ScanNet colour: 478 rounds to the stride
+    assert working_size(320, 240, box, 640) == (320, 240)  # smaller frames are not upsampled
+    assert working_size(330, 250, box, 640) == (328, 248)  # ... only rounded to multiples of 8
+    assert working_size(640, 480, box, 0) == (320, 240)  # 0: the box, as before
+
+
+def test_input_long_side_in_the_model_and_resolution_override(tmp_path):
+    m = tiny_model(input_long_side=64)
+    a, b = images(4)  # 180x120 -> 64x40 (long side 64, aspect kept); 150x90 -> 64x40 (38.4 -> 40)
+    assert m.input_size(180, 120) == (64, 40) and m.input_size(90, 150) == (40, 64)
+    f0 = m.extract(a)
+    assert f0.hw_i == (40, 64) and f0.image_size == (180, 120)
+    out = m.match_features(f0, m.extract(b))
+    assert np.all(out["kpts0"][:, 0] < 180) and np.all(out["kpts0"][:, 1] < 120)
+    with pytest.raises(MatcherError, match="input_long_side"):
+        load_preset("deepmatcher-cpu", {"input_long_side": 100})
+    # Weights that carry the long-side rule: an explicit resolution box replaces it.
+    from matcher.checkpoint import save_checkpoint
+
+    torch.manual_seed(0)
+    ckpt = save_checkpoint(tmp_path / "t.pt", DeepMatcher(load_preset("deepmatcher-cpu", {**TINY, "input_long_side": 64})))
+    assert load_model(weights=ckpt, precision="fp32").input_size(180, 120) == (64, 40)
+    boxed = load_model(weights=ckpt, precision="fp32", overrides={"resolution": [96, 64]})
+    assert boxed.config.input_long_side == 0 and boxed.input_size(180, 120) == (96, 64)
+
+
+def test_shipped_weights_follow_the_frames():
+    from matcher.weights import default_preset, shipped_inference
+
+    assert shipped_inference(default_preset())["input_long_side"] == 640  # the size the weights were validated at
+    m = load_model(precision="fp32")
+    assert m.input_size(640, 480) == (640, 480) and m.input_size(960, 540) == (640, 360)
+    assert m.input_size(320, 240) == (320, 240)
+    assert load_model(precision="fp32", overrides={"resolution": [320, 240]}).input_size(640, 480) == (320, 240)
+
+
+def test_match_count_padding_leaves_the_matches_unchanged(monkeypatch):
+    import matcher.model as model_mod
+
+    m = tiny_model(fine_passes=2, symmetric_fine=True)
+    a, b = images(5)
+    padded = m.match(a, b)
+    assert len(padded["kpts0"]) % model_mod.FINE_BUCKET  # the padding path really ran
+    monkeypatch.setattr(model_mod, "FINE_BUCKET", 1)
+    plain = m.match(a, b)
+    for k in plain:
+        assert np.allclose(padded[k], plain[k], atol=1e-5), k

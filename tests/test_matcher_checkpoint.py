@@ -114,7 +114,8 @@ def test_manifest_inference_settings(tmp_path):
 
 def test_shipped_weights_load_with_the_manifests_inference_settings_under_the_callers():
     inference = shipped_inference("deepmatcher-cpu")
-    assert inference == {"fine_passes": 2, "symmetric_fine": True}  # docs/model_card.md, session 7
+    # docs/model_card.md, session 7; input_long_side: the size the weights were validated at (docs/vo.md, issue #18)
+    assert inference == {"fine_passes": 2, "symmetric_fine": True, "input_long_side": 640}
     m = load_model("deepmatcher-cpu", precision="fp32")
     assert (m.net.config.fine_passes, m.net.config.symmetric_fine) == (2, True)
     m = load_model("deepmatcher-cpu", precision="fp32", overrides={"fine_passes": 1})

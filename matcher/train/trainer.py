@@ -14,6 +14,7 @@ import os
 import signal
 import sys
 import time
+import warnings
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -283,9 +284,19 @@ class Trainer:
     def load(self, path: Path) -> None:
         if not path.is_file():
             raise MatcherError(f"{path}: no checkpoint to resume from; run without --resume first")
-        ck = torch.load(path, map_location="cpu", weights_only=True)
-        if ck.get("format") != TRAIN_CKPT_FORMAT:
-            raise MatcherError(f"{path}: not a training checkpoint (format {ck.get('format')!r})")
+        try:
+            with warnings.catch_warnings():  # torch warns about the pickle protocol of foreign files
+                warnings.simplefilter("ignore", UserWarning)
+                ck = torch.load(path, map_location="cpu", weights_only=True)  # a pickle payload is refused, never run
+        except Exception as e:  # corrupt zip, truncated file, disallowed pickle globals
+            first = (str(e).strip().splitlines() or [type(e).__name__])[0][:160]
+            if "weights only" in first.lower():
+                first = "it holds pickled objects that safe loading refuses; they were not run"
+            raise MatcherError(f"{path}: not a readable training checkpoint ({first}); resume from another run or "
+                               "start without --resume") from None
+        if not isinstance(ck, dict) or ck.get("format") != TRAIN_CKPT_FORMAT:
+            fmt = ck.get("format") if isinstance(ck, dict) else type(ck).__name__
+            raise MatcherError(f"{path}: not a training checkpoint (format {fmt!r})")
         self.model.load_state_dict(ck["model"])
         self.opt.load_state_dict(ck["optimizer"])
         self.sched.load_state_dict(ck["scheduler"])
