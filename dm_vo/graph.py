@@ -11,10 +11,12 @@ over every factor, starting from the iSAM2 estimate.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import gtsam
 import numpy as np
 
+from dm_vo.config_merge import NON_NEGATIVE, POSITIVE, at_least, one_of
 from dm_vo.types import LoopConstraint
 
 
@@ -38,6 +40,22 @@ class GraphConfig:
     weak_link_sigma_trans: float = 10.0
     loop_max_chi2: float = 22.46  # loop factor (6-dof, Gaussian) chi2 at the optimum above this: rejected (p=0.999)
     loop_check_rounds: int = 3  # optimise, drop the worst inconsistent loop(s), repeat
+
+    RANGES: ClassVar[dict] = {  # checked by dm_vo.config_merge.merge_config
+        "robust": one_of("huber", "cauchy", "none"), "robust_k": POSITIVE,
+        "loop_robust": one_of("huber", "cauchy", "none"), "loop_robust_k": POSITIVE,
+        "isam_extra_updates": NON_NEGATIVE, "relinearize_threshold": NON_NEGATIVE, "relinearize_skip": at_least(1),
+        "batch_max_iters": at_least(1), "prior_sigma": POSITIVE, "min_sigma_rot": POSITIVE,
+        "min_sigma_trans": POSITIVE, "max_sigma_rot": POSITIVE, "max_sigma_trans": POSITIVE,
+        "weak_link_sigma_rot": POSITIVE, "weak_link_sigma_trans": POSITIVE, "loop_max_chi2": POSITIVE,
+        "loop_check_rounds": NON_NEGATIVE,
+    }
+
+    def validate(self) -> str | None:
+        """The cross-field problem of these settings, or None (run by merge_config)."""
+        if self.min_sigma_rot > self.max_sigma_rot or self.min_sigma_trans > self.max_sigma_trans:
+            return "min_sigma_rot/min_sigma_trans must not exceed max_sigma_rot/max_sigma_trans"
+        return None
 
 
 def _key(i: int) -> int:
@@ -88,6 +106,7 @@ class PoseGraph:
         self._keys: list[int] = []
         self._key_set: set[int] = set()
         self._has_prior = False
+        self._ba: dict[tuple[int, int], tuple] = {}  # local-BA edges: pair -> (robust factor, Gaussian, iSAM2 index)
         self.num_loops = 0
         self.rejected_loops = 0  # loops the final consistency check dropped
         self.isam_updates = 0  # ISAM2.update() calls so far (extra ones are skipped when they would do nothing)
@@ -204,6 +223,8 @@ class PoseGraph:
         odometry = gtsam.NonlinearFactorGraph()
         for i in self._odometry_idx:
             odometry.push_back(self._all.at(i))
+        for f, _, _ in self._ba.values():
+            odometry.push_back(f)
         # Start from the odometry-only optimum: the iSAM2 estimate may already be bent by a wrong loop.
         odo_est = gtsam.LevenbergMarquardtOptimizer(odometry, start, lm).optimize()
         # Consistency check on a Gaussian graph (with robust odometry one edge would absorb a wrong loop), except
@@ -212,6 +233,8 @@ class PoseGraph:
         for i in self._odometry_idx:
             bad = 2.0 * self._plain.at(i).error(odo_est) > self.config.loop_max_chi2
             plain_odometry.push_back(self._all.at(i) if bad else self._plain.at(i))
+        for f, plain, _ in self._ba.values():
+            plain_odometry.push_back(f if 2.0 * plain.error(odo_est) > self.config.loop_max_chi2 else plain)
         self.rejected_loops = 0
         rounds = 0
         while loops:
@@ -243,4 +266,39 @@ class PoseGraph:
 
     def error(self) -> float:
         """Total factor-graph error at the current estimate (for tests and diagnostics)."""
-        return float(self._all.error(self._estimate)) if self._keys else 0.0
+        if not self._keys:
+            return 0.0
+        return float(self._all.error(self._estimate)) + sum(f.error(self._estimate) for f, _, _ in self._ba.values())
+
+    def set_local_ba_edges(self, edges: list[tuple[int, int, np.ndarray, float, float]]) -> None:
+        """Local bundle adjustment results as edges (i, j, T_ij, sigma_rot, sigma_trans): pose_j = pose_i @ T_ij,
+        with the odometry kernel. Each replaces the earlier BA edge of the same pair (a keyframe is in several
+        window solves: only the latest counts, not one factor per solve), removed from iSAM2 in the same update.
+        They count as odometry in the final batch."""
+        self.update()  # pending factors first: the BA factors' iSAM2 indices then come from this update alone
+        new = gtsam.NonlinearFactorGraph()
+        remove: list[int] = []
+        added = []
+        for i, j, T, s_rot, s_t in edges:
+            key = (int(i), int(j))
+            old = self._ba.pop(key, None)
+            if old is not None:
+                remove.append(old[2])
+            base = gtsam.noiseModel.Diagonal.Sigmas(np.array([s_rot] * 3 + [s_t] * 3, np.float64))
+            meas = gtsam.Pose3(np.asarray(T, np.float64))
+            noise = _robust(self.config.robust, self.config.robust_k, base)
+            f = gtsam.BetweenFactorPose3(_key(i), _key(j), meas, noise)
+            new.push_back(f)
+            added.append((key, f, gtsam.BetweenFactorPose3(_key(i), _key(j), meas, base)))
+        if not added and not remove:
+            return
+        res = self._isam.update(new, gtsam.Values(), remove)
+        self.isam_updates += 1
+        for (key, f, plain), idx in zip(added, res.getNewFactorsIndices()):
+            self._ba[key] = (f, plain, int(idx))
+        for _ in range(self.config.isam_extra_updates):
+            if not self._would_relinearize():
+                break
+            self._isam.update()
+            self.isam_updates += 1
+        self._estimate = self._isam.calculateEstimate()

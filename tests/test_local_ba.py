@@ -1,0 +1,221 @@
+"""Local BA on a synthetic window: perturbed poses converge to ground truth, outliers do not move it, the monocular
+gauge and scale stay fixed."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from dm_vo.local_ba import LocalBA, LocalBAConfig
+from dm_vo.transforms import invert_pose, make_pose
+from dm_vo.types import Intrinsics
+
+W, H = 320, 240
+INTR = Intrinsics(250.0, 250.0, 159.5, 119.5, W, H)
+N_KF = 10
+
+
+def gt_poses() -> list[np.ndarray]:
+    """Cameras looking down +z, moving sideways and forward, rolling about the optical axis (so the depth of the
+    two-plane scene below stays exact per pixel)."""
+    return [make_pose(cv2.Rodrigues(np.array([0.0, 0.0, 0.03 * k]))[0], [0.1 * k - 0.45, 0.03 * np.sin(k), 0.03 * k])
+            for k in range(N_KF)]
+
+
+def plane_z(x: np.ndarray) -> np.ndarray:
+    return np.where(x < 0.0, 1.5, 2.0)  # two planes: a step at x = 0
+
+
+def scene(seed: int = 0, n: int = 1000) -> np.ndarray:
+    """Points on the two planes, at least 3 cm apart (several pixels in every view, as a detector keeps them)."""
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-1.2, 1.6, n)
+    x = x[np.abs(x) > 0.05]
+    y = rng.uniform(-0.8, 0.8, len(x))
+    X = np.column_stack((x, y, plane_z(x)))
+    keep = [0]
+    for i in range(1, len(X)):
+        if np.min(np.linalg.norm(X[keep, :2] - X[i, :2], axis=1)) > 0.03:
+            keep.append(i)
+    return X[keep]
+
+
+def depth_map(T_wc: np.ndarray) -> np.ndarray:
+    u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+    ray_c = np.stack(((u - INTR.cx) / INTR.fx, (v - INTR.cy) / INTR.fy, np.ones_like(u)), -1)
+    ray_w = ray_c @ T_wc[:3, :3].T  # rotation about z: ray_w[..., 2] == 1
+    c = T_wc[:3, 3]
+    x_near = c[0] + ray_w[..., 0] * (1.5 - c[2])
+    return np.where(x_near < 0.0, 1.5 - c[2], 2.0 - c[2]).astype(np.float32)
+
+
+def project(T_wc: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    T = invert_pose(T_wc)
+    Xc = X @ T[:3, :3].T + T[:3, 3]
+    uv = np.column_stack((INTR.fx * Xc[:, 0] / Xc[:, 2] + INTR.cx, INTR.fy * Xc[:, 1] / Xc[:, 2] + INTR.cy))
+    vis = (Xc[:, 2] > 0) & (uv[:, 0] > 2) & (uv[:, 0] < W - 3) & (uv[:, 1] > 2) & (uv[:, 1] < H - 3)
+    # Occlusion: far-plane points behind the near plane's edge are not seen.
+    D = depth_map(T_wc)
+    ui, vi = np.clip(np.rint(uv[:, 0]), 0, W - 1).astype(int), np.clip(np.rint(uv[:, 1]), 0, H - 1).astype(int)
+    vis &= np.abs(D[vi, ui] - Xc[:, 2]) < 0.1
+    return uv, vis
+
+
+def make_ba(gt, X, depth: bool, noise_px=0.05, outliers=0.0, seed=0, config=None) -> LocalBA:
+    rng = np.random.default_rng(seed)
+    ba = LocalBA(config or LocalBAConfig(window=8))
+    proj = [project(T, X) for T in gt]
+    for k in range(N_KF):
+        ba.add_keyframe(k, INTR, depth_map(gt[k]) if depth else None)
+        for d in (1, 2, 3):
+            a = k - d
+            if a < 0:
+                continue
+            vis = proj[a][1] & proj[k][1]
+            ka = proj[a][0][vis] + rng.normal(0, noise_px, (vis.sum(), 2))
+            kb = proj[k][0][vis] + rng.normal(0, noise_px, (vis.sum(), 2))
+            bad = rng.random(len(kb)) < outliers
+            kb[bad] = rng.uniform([5, 5], [W - 6, H - 6], (bad.sum(), 2))  # wrong matches anywhere in the image
+            ba.add_pair(a, k, ka, kb)
+    return ba
+
+
+def perturbed(gt, seed=1, rot=0.01, trans=0.02, first=2) -> dict[int, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    out = {k: gt[k].copy() for k in range(N_KF)}
+    for k in range(first, N_KF):
+        out[k] = gt[k] @ make_pose(cv2.Rodrigues(rng.normal(0, rot, 3))[0], rng.normal(0, trans, 3))
+    return out
+
+
+def max_err(res, gt) -> float:
+    return max(float(np.linalg.norm(P[:3, 3] - gt[k][:3, 3])) for k, P in res.poses.items())
+
+
+def max_rot_deg(res, gt) -> float:
+    return max(float(np.degrees(np.linalg.norm(cv2.Rodrigues((invert_pose(gt[k]) @ P)[:3, :3])[0])))
+               for k, P in res.poses.items())
+
+
+@pytest.mark.parametrize("depth", [True, False], ids=["rgbd", "mono"])
+def test_perturbed_window_converges_to_ground_truth(depth):
+    gt, X = gt_poses(), scene()
+    start = perturbed(gt)
+    before = max(float(np.linalg.norm(start[k][:3, 3] - gt[k][:3, 3])) for k in range(2, N_KF))
+    res = make_ba(gt, X, depth).optimize(start)
+    assert res is not None
+    assert sorted(res.poses) == list(range(2, N_KF))  # the window; keyframes 0, 1 see its landmarks: fixed
+    assert res.fixed == [0, 1]
+    assert before > 0.02
+    assert max_err(res, gt) < 1e-3  # sub-millimetre
+    assert max_rot_deg(res, gt) < 0.05  # from 0.6 deg
+    assert res.rms_after_px < 0.2 < res.rms_before_px
+    assert (res.stats["depth_observations"] > 0) == depth
+    # Pose-graph edges: consecutive keyframes from the newest fixed one, relative poses of the solution.
+    assert [e[:2] for e in res.edges] == [(1, 2)] + [(k, k + 1) for k in range(2, N_KF - 1)]
+    for i, j, T, shared, md in res.edges:
+        assert shared > 50 and 1.0 < md < 2.5
+        np.testing.assert_allclose(T, invert_pose(gt[i]) @ gt[j], atol=2e-3)
+
+
+@pytest.mark.parametrize("depth", [True, False], ids=["rgbd", "mono"])
+def test_twenty_percent_outliers_move_it_less_than_a_millimetre(depth):
+    gt, X = gt_poses(), scene()
+    clean = make_ba(gt, X, depth, seed=3).optimize(perturbed(gt))
+    dirty = make_ba(gt, X, depth, seed=3, outliers=0.2).optimize(perturbed(gt))
+    assert dirty is not None and dirty.outliers > 0 and dirty.stats["refused_matches"] > 0
+    moved = max(float(np.linalg.norm(dirty.poses[k][:3, 3] - clean.poses[k][:3, 3])) for k in clean.poses)
+    assert moved < 1e-3
+    assert max_err(dirty, gt) < 1e-3
+
+
+def test_monocular_gauge_and_scale_stay_fixed_without_context():
+    """Only the window (no older keyframe): the first pose is fixed and its distance to the second held, so the
+    scale of the map cannot change while the second keyframe's rotation and direction are refined."""
+    gt, X = gt_poses(), scene()
+    start = perturbed(gt, first=1)
+    d01 = np.linalg.norm(start[1][:3, 3] - start[0][:3, 3])
+    res = make_ba(gt, X, depth=False, config=LocalBAConfig(window=N_KF)).optimize(start)
+    assert res.fixed == [0] and sorted(res.poses) == list(range(1, N_KF))
+    assert abs(np.linalg.norm(res.poses[1][:3, 3] - gt[0][:3, 3]) / d01 - 1) < 1e-3  # the scale gauge (scale_sigma)
+    # The solution is ground truth scaled about camera 0 by the start's d01 / true d01.
+    s = d01 / np.linalg.norm(gt[1][:3, 3] - gt[0][:3, 3])
+    c0 = gt[0][:3, 3]
+    for k, P in res.poses.items():
+        assert np.linalg.norm(P[:3, 3] - (c0 + s * (gt[k][:3, 3] - c0))) < 1e-3
+    # A start scaled by 5 % (keyframes 2.., translations from camera 0) is pulled back to keyframe 1's scale.
+    start = perturbed(gt, first=2)
+    scaled = {k: P if k < 2 else make_pose(P[:3, :3], c0 + 1.05 * (P[:3, 3] - c0)) for k, P in start.items()}
+    res2 = make_ba(gt, X, depth=False, config=LocalBAConfig(window=N_KF)).optimize(scaled)
+    assert max_err(res2, gt) < 1e-3
+
+
+def test_window_state_is_bounded_and_old_pairs_forgotten():
+    gt, X = gt_poses(), scene()
+    ba = make_ba(gt, X, depth=True, config=LocalBAConfig(window=3))
+    res = ba.optimize(perturbed(gt))
+    assert res is not None and sorted(res.poses) == [7, 8, 9]
+    assert all(p[0] >= 6 or p[1] >= 7 for p in ba._pairs)  # only pairs that touch the window remain
+    assert set(ba._depth) <= set(range(4, N_KF)) and ba._order == [7, 8, 9]
+
+
+def test_bad_kernel_is_rejected():
+    with pytest.raises(ValueError, match="kernel"):
+        LocalBA(LocalBAConfig(kernel="tukey"))
+
+
+def test_frontend_with_local_ba_lowers_the_ate_of_a_synthetic_sequence():
+    """End to end: the same frames with BA off and on (RGB-D, 5 keyframes); BA edges enter the pose graph."""
+    from dm_vo.eval.trajectory_metrics import evaluate_ape
+    from dm_vo.frontend import Frontend, drive
+    from dm_vo.matchers import create_matcher
+    from dm_vo.synth.generate import generate_sequence
+    from dm_vo.trajectory_io import Trajectory
+
+    frames = generate_sequence(40, size=(192, 144), seed=3, speed=1.0, textures="procedural")
+    out = {}
+    for on in (False, True):
+        fe = Frontend(create_matcher("sift", contrast_threshold=0.01), local_ba=LocalBAConfig(enabled=on))
+        tr = drive(fe, frames)
+        assert len(tr.poses) == len(frames)
+        ref = Trajectory(tr.timestamps, np.stack(tr.gt_poses))
+        out[on] = evaluate_ape(ref, Trajectory(tr.timestamps, tr.poses), align_mode="se3", sync=False).stats["rmse"]
+        assert (fe.stats["local_ba_runs"] > 0) == on and ("local_ba" in fe.timings) == on
+        assert bool(fe.graph._ba) == on
+    assert out[True] < 0.8 * out[False]  # measured: 7.0 mm -> 5.0 mm
+
+
+def test_pose_graph_ba_edges_replace_each_other_and_enter_the_final_batch():
+    from dm_vo.graph import PoseGraph
+
+    gt = gt_poses()[:5]
+    rng = np.random.default_rng(0)
+    g = PoseGraph()
+    g.add_pose(0, gt[0])
+    for k in range(1, 5):
+        T = invert_pose(gt[k - 1]) @ gt[k] @ make_pose(cv2.Rodrigues(rng.normal(0, 0.01, 3))[0], rng.normal(0, 0.01, 3))
+        g.add_pose(k, g.pose(k - 1) @ T)
+        g.add_between(k - 1, k, T, 0.01, 0.01)
+        g.update()
+    err = lambda: max(np.linalg.norm(g.pose(k)[:3, 3] - gt[k][:3, 3]) for k in range(5))  # noqa: E731
+    assert err() > 5e-3
+    off = make_pose(np.eye(3), [0.05, 0, 0])
+    wrong = [(k - 1, k, invert_pose(gt[k - 1]) @ gt[k] @ off, 1e-4, 1e-4) for k in range(1, 5)]
+    g.set_local_ba_edges(wrong)
+    assert err() > 0.1  # tight BA edges dominate the odometry
+    g.set_local_ba_edges([(k - 1, k, invert_pose(gt[k - 1]) @ gt[k], 1e-4, 1e-4) for k in range(1, 5)])
+    assert len(g._ba) == 4 and err() < 2e-3  # replaced, not averaged with the wrong ones
+    g.optimize()
+    assert err() < 2e-3  # the final batch keeps them
+
+
+def test_local_ba_config_is_checked():
+    from dm_vo.errors import DmVoError
+    from dm_vo.vo_runner import load_vo_config
+
+    assert load_vo_config(None, {"local_ba": {"enabled": True, "window": 10}}).local_ba.window == 10
+    with pytest.raises(DmVoError, match="kernel"):
+        load_vo_config(None, {"local_ba": {"kernel": "tukey"}})
+    with pytest.raises(DmVoError, match="window"):
+        load_vo_config(None, {"local_ba": {"window": 1}})
