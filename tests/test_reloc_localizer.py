@@ -162,3 +162,52 @@ def test_config_rejects_unknown_keys():
 
 def test_check_intrinsics_accepts_normal_camera():
     check_intrinsics(Intrinsics(525.0, 525.0, 320.0, 240.0, 640, 480))
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Issue #16 class 3: no confident wrong answers
+
+
+def test_true_query_passes_every_check(scene):
+    f = scene["frames"][9]
+    with MapReader(scene["dir"] / "rgbd.db") as reader:
+        r = Localizer(reader, scene["matcher"]).localize(f.image, f.intrinsics)
+    assert r.localized and _pose_error(r.pose, f.gt_pose)[0] < 0.05
+    names = {c.name for c in r.checks}
+    assert {"inlier_spread", "surface_side", "focal", "second_view", "off_plane", "handedness"} <= names
+    assert all(c.passed for c in r.checks) and r.confidence >= LocalizerConfig().min_confidence
+    assert [c["name"] for c in r.to_json()["checks"]] == [c.name for c in r.checks]
+
+
+@pytest.mark.parametrize("kind", ["rgbd", "mono"])
+def test_mirrored_keyframe_is_rejected(scene, kind):
+    """The issue's example: a horizontally mirrored map keyframe was "localized" (0.5 m off) without the checks."""
+    f = scene["frames"][8]  # a map keyframe (the map holds the even frames)
+    img = np.ascontiguousarray(f.image[:, ::-1])
+    with MapReader(scene["dir"] / f"{kind}.db") as reader:
+        bare = Localizer(reader, scene["matcher"], LocalizerConfig(verify=False)).localize(img, f.intrinsics)
+        r = Localizer(reader, scene["matcher"]).localize(img, f.intrinsics)
+    assert bare.localized and _pose_error(bare.pose, f.gt_pose)[0] > 0.25  # what the checks are for
+    assert not r.localized and r.pose is None and r.reason != "ok"
+    assert any(not c.passed for c in r.checks)
+
+
+def test_far_off_intrinsics_are_rejected(scene):
+    """The issue's example: focal 1000 px for a 288 px camera was "localized" 7 m off, with only a warning."""
+    f = scene["frames"][5]
+    K = dataclasses.replace(f.intrinsics, fx=1000.0, fy=1000.0)
+    with MapReader(scene["dir"] / "rgbd.db") as reader:
+        bare = Localizer(reader, scene["matcher"], LocalizerConfig(verify=False)).localize(f.image, K)
+        r = Localizer(reader, scene["matcher"]).localize(f.image, K)
+    assert bare.localized and _pose_error(bare.pose, f.gt_pose)[0] > 1.0
+    assert not r.localized and r.pose is None
+    assert "focal length" in r.reason and "check --intrinsics" in r.reason
+    assert r.warnings and "differ from the map camera" in r.warnings[0]
+    assert next(c for c in r.checks if c.name == "focal").passed is False
+
+
+def test_low_confidence_is_not_localized(scene):
+    f = scene["frames"][9]
+    with MapReader(scene["dir"] / "rgbd.db") as reader:
+        r = Localizer(reader, scene["matcher"], LocalizerConfig(min_confidence=1.01)).localize(f.image, f.intrinsics)
+    assert not r.localized and r.pose is None and "confidence" in r.reason

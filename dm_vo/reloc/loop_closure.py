@@ -10,12 +10,12 @@ keyframe's depth is used the other way round), and solves PnP. A verified pair b
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import cv2
 import numpy as np
 
-from dm_vo.config_merge import merge_config
+from dm_vo.config_merge import FRACTION, NON_NEGATIVE, POSITIVE, at_least, between, merge_config
 from dm_vo.geometry.pnp import PnPConfig, solve_pnp
 from dm_vo.matchers.base import Matcher
 from dm_vo.reloc.descriptor import global_descriptor
@@ -42,6 +42,13 @@ class LoopConfig:
     sigma_trans: float = 0.03  # map units, idem
     depth_max_width: int = 320  # stored depth is downsampled (nearest) to at most this width, float16
     min_texture_std: float = 3.0
+
+    RANGES: ClassVar[dict] = {  # checked by dm_vo.config_merge.merge_config
+        "skip_recent": NON_NEGATIVE, "top_k": at_least(1), "min_score": between(-1, 1), "min_inliers": at_least(4),
+        "min_inlier_ratio": FRACTION, "ransac_px": POSITIVE, "ransac_iters": at_least(1),
+        "max_reproj_rms_px": POSITIVE, "max_proposals": at_least(1), "sigma_rot": POSITIVE,
+        "sigma_trans": POSITIVE, "depth_max_width": at_least(1), "min_texture_std": NON_NEGATIVE,
+    }
 
     @classmethod
     def from_mapping(cls, values: dict | None, where: str = "config") -> "LoopConfig":
