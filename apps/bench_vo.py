@@ -1,4 +1,5 @@
-"""VO loop benchmark: per-frame time breakdown (decode, matcher, geometry, graph, rerun, map, other) and RSS vs length.
+"""VO loop benchmark: per-frame time breakdown (decode, matcher, geometry, graph, local_ba when enabled, rerun, map,
+other) and RSS vs length.
 
 Runs the real ``run_sequence`` (map.db, recording, trajectory, the matcher and options ``dm-vo run`` uses) on a
 cheap synthetic RGB-D source: a textured plane seen by a camera moving on a closed loop, rendered by one
@@ -7,7 +8,11 @@ peak RSS and the keyframe count are sampled as frames are pulled; the report giv
 frames (least squares over the checkpoints after the first quarter, i.e. after warm-up) and, since the keyframe
 graph and map grow with the keyframes by design, also in MB per 100 keyframes, plus the bytes the per-frame
 trajectory takes. By default the run is made twice, with and without the recording, each in a fresh process so
-the peak RSS of one does not hide the other's.
+the peak RSS of one does not hide the other's. ``--source PATH`` runs the first ``--frames`` frames of a real
+sequence instead (e.g. TUM fr1 xyz at 640x480 with ``--matcher deepmatcher``). After the run, one pair
+``match()`` on the first two frames is timed in the same process, warm, and the report gives the VO matcher
+seconds per frame against it (each frame costs one extraction and one matching; keyframe edges, fallbacks and
+relocalization add more).
 
     python -m apps.cli bench vo --frames 3000 --size 320x240 --json bench_vo.json
 """
@@ -94,6 +99,52 @@ class PlaneSource:
             yield Frame(i, i / 30.0, img, self.intr, depth, T, name=f"plane_{i:05d}")
 
 
+class RecordedSource:
+    """A real sequence (anything ``dm_vo.sources.open_source`` reads), first ``n_frames`` frames, with the same RSS
+    checkpoints as ``PlaneSource``; ``first_images`` keeps its first two images for the pair-match timing."""
+
+    def __init__(self, path: str, n_frames: int, intrinsics: str | None = None):
+        from dm_vo.sources import open_source
+
+        self.source = open_source(path, intrinsics=intrinsics) if intrinsics else open_source(path)
+        self.path = str(path)
+        hint = self.source.length_hint() if hasattr(self.source, "length_hint") else None
+        self.n = int(n_frames) if not hint else min(int(n_frames), int(hint))
+        self.rss_samples: list[tuple[int, float]] = []
+        self.checkpoints: list[dict] = []
+        self.keyframe_count = lambda: 0
+        self.every = 250
+        self.first_images: list[np.ndarray] = []
+        self.size: tuple[int, int] | None = None
+
+    def length_hint(self) -> int:
+        return self.n
+
+    def __iter__(self) -> Iterator[Frame]:
+        i = -1
+        for i, frame in enumerate(self.source):
+            if i >= self.n:
+                break
+            if len(self.first_images) < 2:
+                self.first_images.append(frame.image)
+                self.size = (frame.image.shape[1], frame.image.shape[0])
+            if i % self.every == 0 or i == self.n - 1:
+                self.rss_samples.append((i, peak_rss_mb()))
+                self.checkpoints.append({"frame": i, "rss_mb": current_rss_mb(), "peak_rss_mb": peak_rss_mb(),
+                                         "keyframes": int(self.keyframe_count())})
+            yield frame
+
+
+def pair_match_seconds(matcher, image0: np.ndarray, image1: np.ndarray, repeats: int = 3) -> float:
+    """Median wall time of one ``matcher.match(image0, image1)`` (both extractions and the matching)."""
+    times = []
+    for _ in range(max(1, repeats)):
+        t = time.perf_counter()
+        matcher.match(image0, image1)
+        times.append(time.perf_counter() - t)
+    return float(np.median(times))
+
+
 def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: kilobytes
 
@@ -169,16 +220,19 @@ def _timed(cls: type, methods: tuple[str, ...], acc: dict, key: str) -> type:
 
 def effective_matcher_options(cfg) -> dict:
     """The options run_sequence gives the matcher: VO's defaults for it, then the config's."""
+    from dm_vo.matchers.auto import choose_matcher
     from dm_vo.vo_runner import VO_MATCHER_DEFAULTS
 
-    return {**VO_MATCHER_DEFAULTS.get(cfg.matcher, {}), **cfg.matcher_options}
+    return {**VO_MATCHER_DEFAULTS.get(choose_matcher(cfg.matcher).name, {}), **cfg.matcher_options}
 
 
-def run_once(frames: int, size: tuple[int, int], cfg, progress: bool = True, every: int = 250, out: str | None = None) -> dict:
-    """One instrumented ``run_sequence`` over the plane source; the measurements as a dict."""
+def run_once(frames: int, size: tuple[int, int], cfg, progress: bool = True, every: int = 250, out: str | None = None,
+             source: str | None = None, intrinsics: str | None = None, pair_repeats: int = 3) -> dict:
+    """One instrumented ``run_sequence`` over the plane source (or the real sequence ``source``); the measurements
+    as a dict, with the VO matcher time per frame against one pair ``match()`` timed in the same process."""
     import dm_vo.vo_runner as vo_runner
 
-    src = PlaneSource(frames, size)
+    src = PlaneSource(frames, size) if source is None else RecordedSource(source, frames, intrinsics)
     src.every = max(1, every)
     created: list = []
     acc = {"rerun": 0.0, "map": 0.0}
@@ -207,13 +261,20 @@ def run_once(frames: int, size: tuple[int, int], cfg, progress: bool = True, eve
         rrd = out_dir / "recording.rrd"
         rrd_mb = rrd.stat().st_size / 2**20 if rrd.is_file() else None
     fe = created[-1]
+    if source is None:
+        pair = (src.render(src.pose(0))[0], src.render(src.pose(1))[0])
+    else:
+        pair = tuple(src.first_images) if len(src.first_images) == 2 else None
+        size = src.size or size
+    pair_s = pair_match_seconds(fe.matcher, *pair, repeats=pair_repeats) if pair and pair_repeats > 0 else None
     sec = dict(s["seconds"])
     n = s["frames"]
     loop = sec["total"]
     sec["rerun"], sec["map"] = acc["rerun"], acc["map"]
+    parts = PARTS[:4] + (["local_ba"] if "local_ba" in sec else []) + PARTS[4:]  # local_ba: timed when enabled
     # run_sequence's "other" holds the recording and the map; the rest (descriptors, checks, progress) stays "other".
-    sec["other"] = max(loop - sum(sec[k] for k in PARTS[:-1]), 0.0)
-    breakdown = {k: {"ms_per_frame": 1000 * sec[k] / n, "percent": 100 * sec[k] / loop} for k in PARTS}
+    sec["other"] = max(loop - sum(sec[k] for k in parts[:-1]), 0.0)
+    breakdown = {k: {"ms_per_frame": 1000 * sec[k] / n, "percent": 100 * sec[k] / loop} for k in parts}
     records = fe._records  # FrameRecords: allocated chunks of RECORD_DTYPE rows
     tb = records.nbytes
     cps = src.checkpoints
@@ -234,21 +295,28 @@ def run_once(frames: int, size: tuple[int, int], cfg, progress: bool = True, eve
         "graph_factors": int(fe.graph._all.size()) if hasattr(fe.graph, "_all") else None,
         "rerun": bool(cfg.rerun.enabled), "recording_mb": rrd_mb,
         "ate_rmse_m": (s["ate"] or {}).get("rmse"),
+        "source": src.path, "matcher_choice": s.get("matcher_choice"), "matcher_info": s.get("matcher_info"),
+        "matcher_s_per_frame": sec["matcher"] / n, "pair_match_s": pair_s,
+        "matcher_per_frame_vs_pair": None if not pair_s else sec["matcher"] / n / pair_s,
     }
 
 
 def print_run(r: dict) -> None:
-    print(f"VO loop over {r['frames']} frames ({r['size']}, matcher {r['matcher']} {r['matcher_options']}), recording "
+    print(f"VO loop over {r['frames']} frames of {r.get('source', 'synthetic-plane')} ({r['size']}, matcher {r['matcher']} "
+          f"{r['matcher_options']}), recording "
           f"{'on' if r['rerun'] else 'off'}: {r['fps']:.1f} fps, {r['keyframes']} keyframes, {r['tracking_losses']} "
           f"tracking losses, ATE {r['ate_rmse_m']}")
-    for k in PARTS:
-        b = r["breakdown"][k]
+    for k, b in r["breakdown"].items():
         print(f"  {k:9s} {b['ms_per_frame']:8.2f} ms/frame  {b['percent']:5.1f} %")
     print(f"  everything but the matcher: {r['non_matcher_percent']:.1f} % of the loop "
           f"({r['non_matcher_ms_per_frame']:.1f} ms/frame)")
     tr = r["trajectory"]
     print(f"  trajectory kept: {tr['records']} frames, {tr['bytes'] / 1e6:.2f} MB ({tr['bytes_per_frame']:.0f} B/frame); "
           f"graph {r['graph_factors']} factors; recording {r['recording_mb'] if r['recording_mb'] is None else round(r['recording_mb'], 1)} MB")
+    if r.get("pair_match_s"):
+        print(f"  matcher {r['matcher_s_per_frame']:.3f} s per frame in VO, one pair match() {r['pair_match_s']:.3f} s: "
+              f"{r['matcher_per_frame_vs_pair']:.2f}x")
+    print(f"  peak RSS {r['max_rss_mb']:.1f} MB")
     print(f"  {'frame':>6s} {'keyframes':>9s} {'RSS MB':>8s} {'peak MB':>8s}")
     for c in r["rss_checkpoints"]:
         print(f"  {c['frame']:6d} {c['keyframes']:9d} {c['rss_mb']:8.1f} {c['peak_rss_mb']:8.1f}")
@@ -270,9 +338,16 @@ def _child(argv: list[str], mode: str) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="dm-vo bench vo", description=__doc__.split("\n\n")[0])
+    from apps.user_errors import OneLineArgumentParser  # usage errors on one line
+
+    p = OneLineArgumentParser(prog="dm-vo bench vo", description=__doc__.split("\n\n")[0])
     p.add_argument("--frames", type=int, default=3000)
-    p.add_argument("--size", default="320x240")
+    p.add_argument("--size", default="320x240", help="plane image size (ignored with --source)")
+    p.add_argument("--source", default=None,
+                   help="run on the first --frames frames of this real sequence instead of the synthetic plane")
+    p.add_argument("--intrinsics", default=None, help="with --source: 'fx,fy,cx,cy[,k1..]' or a calibration file")
+    p.add_argument("--pair-repeats", type=int, default=3,
+                   help="times one pair match() is timed after the run, for the matcher per frame / pair ratio (0: off)")
     p.add_argument("--matcher", default=None, help="matcher (default: the VO config's)")
     p.add_argument("--config", default=None, help="VO config YAML")
     p.add_argument("--rerun", choices=["both", "on", "off"], default="both",
@@ -291,6 +366,10 @@ def main(argv: list[str] | None = None) -> int:
     size = parse_size(args.size)
     if args.frames < 1:
         raise DmVoError(f"--frames {args.frames}: need at least 1 frame")
+    if args.out:
+        from dm_vo.output_guard import check_output
+
+        check_output(args.out, "run", inputs=[args.source] if args.source else [])
     if mode == "both":
         if args.out:
             raise DmVoError("--out: keeps one run's outputs; combine it with --rerun on or --rerun off")
@@ -310,7 +389,8 @@ def main(argv: list[str] | None = None) -> int:
         over["rerun"] = {"enabled": mode == "on"}
         cfg = load_vo_config(args.config, over, "command line")
         limit_malloc_arenas()  # as dm-vo run does (MALLOC_ARENA_MAX in the environment overrides)
-        runs = [run_once(args.frames, size, cfg, not args.no_progress, args.every, args.out)]
+        runs = [run_once(args.frames, size, cfg, not args.no_progress, args.every, args.out, args.source,
+                         args.intrinsics, args.pair_repeats)]
     if not args.quiet:
         for r in runs:
             print_run(r)

@@ -32,3 +32,13 @@ def shared_data() -> Path:
     if d is None:
         pytest.skip("real data not present (set DMVO_DATA or place ../shared/data)")
     return d
+
+
+@pytest.fixture(autouse=True)
+def _auto_matcher_stays_sift(monkeypatch):
+    """``matcher: auto`` (VO's default) resolves to SIFT in every test, whatever the CPU: tests that ran SIFT must not
+    start running DeepMatcher at 640 px once its weights are validated for VO. tests/test_matchers_auto.py checks
+    the real choice with the hardware detection monkeypatched."""
+    import dm_vo.matchers.auto as auto
+
+    monkeypatch.setattr(auto, "VO_VALIDATED_WEIGHTS", frozenset())

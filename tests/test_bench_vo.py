@@ -100,3 +100,28 @@ def test_timed_counts_nested_calls_once():
     w = _timed(W, ("close", "__exit__"), acc, "k")()
     w.__exit__(None, None, None)
     assert 0.02 <= acc["k"] < 0.04  # counted twice it would be >= 0.04
+
+
+def test_bench_compares_the_vo_matcher_with_one_pair_match(tmp_path):
+    js = tmp_path / "b.json"
+    assert main(["--frames", "10", "--size", "128x96", "--every", "5", "--rerun", "off", "--no-progress", "--quiet",
+                 "--json", str(js), "--matcher", "sift", "--pair-repeats", "2"]) == 0
+    r = json.loads(js.read_text())
+    assert r["pair_match_s"] > 0 and r["matcher_s_per_frame"] > 0
+    assert r["matcher_per_frame_vs_pair"] == pytest.approx(r["matcher_s_per_frame"] / r["pair_match_s"])
+    assert r["matcher_choice"]["matcher"] == "sift" and r["max_rss_mb"] > 0
+
+
+def test_bench_on_a_recorded_sequence(tmp_path, capsys):
+    from dm_vo.synth.generate import generate_sequence
+    from dm_vo.synth.writers import write_sequence
+
+    folder = write_sequence(generate_sequence(8, size=(160, 120), seed=5), tmp_path / "seq", "folder")
+    js = tmp_path / "b.json"
+    assert main(["--source", str(folder), "--frames", "6", "--every", "2", "--rerun", "off", "--no-progress",
+                 "--json", str(js), "--matcher", "sift", "--pair-repeats", "1"]) == 0
+    r = json.loads(js.read_text())
+    assert r["frames"] == 6 and r["size"] == "160x120" and r["source"] == str(folder)
+    assert [c["frame"] for c in r["rss_checkpoints"]] == [0, 2, 4, 5] and r["pair_match_s"] > 0
+    out = capsys.readouterr().out
+    assert "one pair match()" in out and "peak RSS" in out

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 from pathlib import Path
 from typing import Any
 
@@ -11,13 +13,38 @@ from dm_vo.errors import DmVoError
 from dm_vo.matchers.base import Matcher, Matches
 
 
+_LIBC: ctypes.CDLL | None | bool = False  # False: not looked up yet; None: not glibc
+
+
+def release_freed_memory() -> bool:
+    """``malloc_trim(0)``: give the free pages of glibc's heaps back to the system (False where not glibc).
+
+    glibc serves blocks below its mmap threshold, which it raises to 32 MiB after the first large frees, from the
+    heap, where DeepMatcher's per-pair tensors leave holes that are kept resident. Trimming after each matching
+    keeps the RSS at what is live (60 ms per call measured on a loaded 2-core CPU at 320x240; fixing the threshold
+    instead cost 0.4-0.5 s more system time per 320x240 pair in page faults)."""
+    global _LIBC
+    if _LIBC is False:
+        try:
+            lib = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+            _LIBC = lib if hasattr(lib, "malloc_trim") else None
+        except OSError:
+            _LIBC = None
+    if _LIBC is None:
+        return False
+    _LIBC.malloc_trim(0)
+    return True
+
+
 class DeepMatcherMatcher(Matcher):
     """Options: preset (name or YAML; None = best shipped), weights ("default", a checkpoint path, or None for
     random), device ("cpu", "cuda"), precision ("auto", "fp32", "bf16", "fp16"), compile (torch.compile),
-    resolution ([W, H] network input box, multiples of 8; None = the preset's), fine_passes and symmetric_fine
-    (the sub-pixel refinement, docs/matcher.md "Refinement passes"; None = the weights' setting). The CPU preset
-    works at 320x240 for speed; at 640x480 the shipped weights are far more accurate on real 640x480 frames
-    (docs/model_card.md) at about four times the cost."""
+    resolution ([W, H] network input box, multiples of 8; None = the input size follows the frames: aspect kept,
+    long side at the size the shipped weights were validated at, 640, never upsampled; see ``load_model``),
+    fine_passes and symmetric_fine (the sub-pixel refinement, docs/matcher.md "Refinement passes"; None = the
+    weights' setting), release_memory (after each matching, return the freed heap pages to the system, glibc only:
+    without it the multi-megabyte transient tensors fragment the heap and RSS grows with every frame; see
+    docs/vo.md "Memory with DeepMatcher"). ``input_sizes`` records the network input used for each image size seen."""
 
     name = "deepmatcher"
 
@@ -31,6 +58,7 @@ class DeepMatcherMatcher(Matcher):
         resolution: tuple[int, int] | list[int] | None = None,
         fine_passes: int | None = None,
         symmetric_fine: bool | None = None,
+        release_memory: bool = True,
     ) -> None:
         from matcher import MatcherError, load_model
 
@@ -46,17 +74,36 @@ class DeepMatcherMatcher(Matcher):
             raise DmVoError(str(e)) from None
         self.preset = self.model.preset
         self.trained = self.model.trained
+        self.input_sizes: dict[tuple[int, int], tuple[int, int]] = {}  # image (W, H) -> network input (w, h)
+        self.release_memory = bool(release_memory)
 
     def extract(self, image: np.ndarray) -> Any:
         from matcher import MatcherError
 
         try:
-            return self.model.extract(image)
+            feats = self.model.extract(image)
         except MatcherError as e:
             raise DmVoError(str(e)) from None
+        self.input_sizes.setdefault(feats.image_size, (feats.hw_i[1], feats.hw_i[0]))
+        return feats
+
+    def input_size(self, width: int, height: int) -> tuple[int, int]:
+        """Network input (w, h) for a ``width`` x ``height`` image."""
+        return self.model.input_size(width, height)
+
+    def run_info(self) -> dict:
+        """What a run report should say about this matcher: preset, weights, precision and input sizes used."""
+        return {"preset": self.preset, "trained": self.trained,
+                "weights": None if self.model.weights_path is None else Path(self.model.weights_path).name,
+                "device": str(self.model.device), "precision": str(self.model.dtype).removeprefix("torch."),
+                "input_long_side": self.model.config.input_long_side or None,
+                "resolution_box": None if self.model.config.input_long_side else list(self.model.config.resolution),
+                "input_sizes": [{"image": list(k), "network_input": list(v)} for k, v in self.input_sizes.items()]}
 
     def match_features(self, feats0: Any, feats1: Any) -> Matches:
         out = self.model.match_features(feats0, feats1)
+        if self.release_memory:
+            release_freed_memory()
         return Matches(out["kpts0"], out["kpts1"], out["confidence"])
 
     def __repr__(self) -> str:
