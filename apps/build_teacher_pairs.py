@@ -290,7 +290,7 @@ def build(photos: Path, out: Path, cfg: BuildConfig, sets: list[str] | None = No
     recs = []
     stats: dict[str, dict] = {}
     t0 = time.time()
-    with atomic_dir(out) as tmp:
+    with atomic_dir(out, command="build_teacher_pairs") as tmp:
         (tmp / "pairs").mkdir()
         for set_name, a, b in tqdm(cands, desc="teacher pairs", unit="pair"):
             r = process_pair(teacher, photos, a, b, images, cfg)
@@ -390,9 +390,13 @@ def report(teacher_root: Path, photos: Path, out: Path, n_viz: int = 3, n_stats:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="build_teacher_pairs", description=__doc__.split("\n\n")[0])
+    from apps.user_errors import OneLineArgumentParser  # usage errors on one line
+
+    ap = OneLineArgumentParser(prog="build_teacher_pairs", description=__doc__.split("\n\n")[0])
     ap.add_argument("--photos", default="../shared/data/photos", help="photos root (../shared/data/photos)")
-    ap.add_argument("--out", default="work_data/teacher", help="output directory (replaced atomically)")
+    ap.add_argument("--out", default="work_data/teacher",
+                    help="output directory; an earlier build_teacher_pairs result there is replaced atomically")
+    ap.add_argument("--overwrite", action="store_true", help="replace --out even if this script did not write it")
     ap.add_argument("--max-side", type=int, default=640)
     ap.add_argument("--top-k", type=int, default=4096, help="XFeat keypoints per image")
     ap.add_argument("--lg-top-k", type=int, default=1024, help="strongest keypoints given to LighterGlue")
@@ -418,6 +422,10 @@ def _run(args: argparse.Namespace) -> int:
     cfg = BuildConfig(max_side=args.max_side, top_k=args.top_k, lg_top_k=args.lg_top_k,
                       min_inliers=args.min_inliers, prefilter_min=args.prefilter_min, sift=not args.no_sift,
                       device=args.device)
+    if not args.viz_only:
+        from dm_vo.output_guard import check_output
+
+        check_output(args.out, "build_teacher_pairs", inputs=[args.photos], overwrite=args.overwrite)
     idx = None if args.viz_only else build(Path(args.photos), Path(args.out), cfg, args.sets, args.limit)
     stats = report(Path(args.out), Path(args.photos), Path(args.viz)) if args.viz else None
     if stats:

@@ -14,7 +14,9 @@ COMMANDS = ["run", "map", "relocalize", "match", "synth", "eval", "train", "benc
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    from apps.user_errors import OneLineArgumentParser
+
+    parser = OneLineArgumentParser(
         prog="dm-vo", description="Visual odometry and relocalization with the DeepMatcher matcher."
     )
     from dm_vo import __version__
@@ -30,7 +32,10 @@ def main(argv: list[str] | None = None) -> int:
     from apps.user_errors import report_user_errors
 
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # --help, --version, or a one-line usage error (exit 2)
+        return int(e.code or 0) if not isinstance(e.code, str) else 2
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

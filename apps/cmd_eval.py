@@ -6,6 +6,8 @@ import json
 import os
 from pathlib import Path
 
+from apps.arg_types import (finite_float, int_at_least, non_negative_float, non_negative_int, positive_float,
+                             positive_int)
 from dm_vo.errors import DmVoError
 
 FORMATS = ("auto", "tum", "kitti", "euroc")
@@ -24,12 +26,13 @@ def register(subparsers) -> None:
         q.add_argument("--est-format", choices=FORMATS, default="auto")
         q.add_argument("--align", choices=("se3", "sim3", "scale", "none"), default=default_align,
                        help=f"Umeyama alignment of the estimate onto GT (default {default_align})")
-        q.add_argument("--n-align", type=int, default=-1, help="align on the first N poses only (-1: all)")
+        q.add_argument("--n-align", type=int_at_least(-1), default=-1, help="align on the first N poses only (-1: all)")
         q.add_argument("--relation", choices=("trans", "angle_deg", "angle_rad", "full", "rot_part"), default="trans",
                        help="pose relation (default: translation part, metres)")
-        q.add_argument("--max-diff", type=float, default=0.01, help="max timestamp difference for association [s]")
-        q.add_argument("--offset", type=float, default=0.0, help="time offset added to the estimate's stamps [s]")
+        q.add_argument("--max-diff", type=non_negative_float, default=0.01, help="max timestamp difference for association [s]")
+        q.add_argument("--offset", type=finite_float, default=0.0, help="time offset added to the estimate's stamps [s]")
         q.add_argument("--out", help="directory for metrics.json and plots (PNG)")
+        q.add_argument("--overwrite", action="store_true", help="write into --out even if dm-vo eval did not make it")
         q.add_argument("--json", action="store_true", help="print the result as JSON")
 
     a = sub.add_parser("ate", help="absolute trajectory error (evo_ape semantics)")
@@ -38,10 +41,10 @@ def register(subparsers) -> None:
 
     r = sub.add_parser("rpe", help="relative pose error (evo_rpe semantics)")
     traj_args(r, "none")
-    r.add_argument("--delta", type=float, default=1.0, help="pair distance (default 1)")
+    r.add_argument("--delta", type=positive_float, default=1.0, help="pair distance (default 1)")
     r.add_argument("--delta-unit", choices=("frames", "m", "deg", "rad"), default="frames")
     r.add_argument("--all-pairs", action="store_true", help="every start pose instead of consecutive pairs")
-    r.add_argument("--rel-tol", type=float, default=0.1, help="relative delta tolerance in all-pairs mode")
+    r.add_argument("--rel-tol", type=non_negative_float, default=0.1, help="relative delta tolerance in all-pairs mode")
     r.set_defaults(func=_cmd_traj, metric="rpe")
 
     q = sub.add_parser("pairs", help="relative pose AUC on a pairs file (ScanNet-1500 protocol)")
@@ -50,33 +53,35 @@ def register(subparsers) -> None:
     q.add_argument("--matcher", default="sift", help="sift | orb | xfeat | deepmatcher (default sift)")
     q.add_argument("--matcher-option", action="append", default=[], metavar="KEY=VALUE",
                    help="matcher option, e.g. n_features=4000 (repeatable)")
-    q.add_argument("--resize", nargs=2, type=int, default=[640, 480], metavar=("W", "H"))
-    q.add_argument("--ransac-px", type=float, default=0.5, help="RANSAC threshold in pixels (default 0.5)")
+    q.add_argument("--resize", nargs=2, type=positive_int, default=[640, 480], metavar=("W", "H"))
+    q.add_argument("--ransac-px", type=positive_float, default=0.5, help="RANSAC threshold in pixels (default 0.5)")
     q.add_argument("--depth", action="store_true", help="use depth PNGs beside the images for the matching score")
     q.add_argument("--depth-dir", help="directory of depth PNGs (implies --depth)")
-    q.add_argument("--max-pairs", type=int, help="evaluate only the first N pairs")
-    q.add_argument("--ransac-seeds", type=int, default=1,
+    q.add_argument("--max-pairs", type=positive_int, help="evaluate only the first N pairs")
+    q.add_argument("--ransac-seeds", type=positive_int, default=1,
                    help="also estimate each pose from N shuffles of the matches and report the mean AUC (default 1)")
     q.add_argument("--out", help="directory for results.json, auc_curve.png and visualisations")
-    q.add_argument("--viz", type=int, default=0, metavar="N", help="draw matches of the first N pairs (needs --out)")
+    q.add_argument("--overwrite", action="store_true", help="write into --out even if dm-vo eval did not make it")
+    q.add_argument("--viz", type=non_negative_int, default=0, metavar="N", help="draw matches of the first N pairs (needs --out)")
     q.set_defaults(func=_cmd_pairs)
 
     s = sub.add_parser("scannet", help="run dm-vo on ScanNet scenes and report ATE/RPE, tracking rate, fps")
     s.add_argument("--scans", required=True, help="ScanNet export directory containing one folder per scene")
     s.add_argument("--scenes", required=True, help="comma-separated scene names, a file with one a line, or 'all'")
     s.add_argument("--out", required=True, help="output directory (per-scene runs, plots, report.md/csv/json)")
+    s.add_argument("--overwrite", action="store_true", help="write into --out even if dm-vo eval did not make it")
     s.add_argument("--matcher", default="deepmatcher")
-    s.add_argument("--step", type=int, default=1, help="use every N-th frame (frame subsampling)")
-    s.add_argument("--max-frames", type=int, help="at most N frames per scene (after --step)")
-    s.add_argument("--fps", type=float, default=30.0, help="frame rate used to stamp ScanNet frames (default 30)")
+    s.add_argument("--step", type=positive_int, default=1, help="use every N-th frame (frame subsampling)")
+    s.add_argument("--max-frames", type=positive_int, help="at most N frames per scene (after --step)")
+    s.add_argument("--fps", type=positive_float, default=30.0, help="frame rate used to stamp ScanNet frames (default 30)")
     s.add_argument("--align", choices=("auto", "se3", "sim3", "scale", "none"), default="auto",
                    help="ATE alignment (auto: sim3 for monocular runs, se3 with depth)")
-    s.add_argument("--rpe-delta", type=float, default=1.0)
+    s.add_argument("--rpe-delta", type=positive_float, default=1.0)
     s.add_argument("--rpe-unit", choices=("frames", "m", "deg", "rad"), default="frames")
-    s.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 2) // 2),
+    s.add_argument("--workers", type=positive_int, default=max(1, (os.cpu_count() or 2) // 2),
                    help="scenes run in parallel on a local process pool (default: half the CPUs)")
     s.add_argument("--ray", metavar="ADDRESS", help="run scenes as Ray tasks: 'local', 'auto' or ray://host:port")
-    s.add_argument("--timeout", type=float, help="seconds per scene before its run is killed")
+    s.add_argument("--timeout", type=positive_float, help="seconds per scene before its run is killed")
     s.add_argument("--run-arg", action="append", default=[], metavar="ARG",
                    help="extra argument passed to `dm-vo run` (repeatable, e.g. --run-arg=--config --run-arg=vo.yaml)")
     s.add_argument("--no-plots", action="store_true")
@@ -100,7 +105,10 @@ def _print_stats(title: str, info: dict, stats: dict) -> None:
 def _cmd_traj(args) -> int:
     from dm_vo.atomic import write_text_atomic
     from dm_vo.eval.trajectory_metrics import evaluate_ape, evaluate_rpe
+    from dm_vo.output_guard import check_output, update_marker
 
+    if args.out:
+        check_output(args.out, "eval", inputs=[args.gt, args.est], overwrite=args.overwrite)
     gt, gfmt = _load(args.gt, args.gt_format)
     est, efmt = _load(args.est, args.est_format)
     sync = not (gfmt == "kitti" and efmt == "kitti")
@@ -114,6 +122,7 @@ def _cmd_traj(args) -> int:
                  f"{'all' if args.all_pairs else 'consecutive'} pairs ({args.align} alignment)")
     payload = {"title": title, "gt": args.gt, "est": args.est, "gt_format": gfmt, "est_format": efmt,
                "info": res.info, "stats": res.stats, "scale": res.scale, "alignment": res.alignment.tolist()}
+    _warn_dropped(res.info.get("dropped_nonfinite") or {}, args.gt, args.est)
     if args.json:
         print(json.dumps(payload, indent=2))
     else:
@@ -129,9 +138,19 @@ def _cmd_traj(args) -> int:
         plot_trajectories(out / "trajectories.png", res.ref.positions, res.est.positions, title=title)
         plot_error_over_time(out / f"{args.metric}_over_time.png", res.timestamps, res.errors, res.stats,
                              f"{args.metric.upper()} [{unit}]", title)
+        update_marker(out, "eval", [f"{args.metric}.json", "trajectories.png", f"{args.metric}_over_time.png"])
         if not args.json:
             print(f"wrote {out}/{args.metric}.json, trajectories.png, {args.metric}_over_time.png")
     return 0
+
+
+def _warn_dropped(dropped: dict, gt: str, est: str) -> None:
+    import sys
+
+    for key, path in (("ref", gt), ("est", est)):
+        if dropped.get(key):
+            print(f"warning: {path}: {dropped[key]} pose(s) with NaN or inf values left out of the evaluation",
+                  file=sys.stderr)
 
 
 def _parse_options(items: list[str]) -> dict:
@@ -159,7 +178,11 @@ def _cmd_pairs(args) -> int:
     from dm_vo.atomic import write_text_atomic
     from dm_vo.eval.pairs import errors_for_json, evaluate_pairs, format_table
     from dm_vo.matchers import create_matcher
+    from dm_vo.output_guard import check_output, update_marker
 
+    if args.out:
+        check_output(args.out, "eval", inputs=[args.pairs, args.images, *([args.depth_dir] if args.depth_dir else [])],
+                     overwrite=args.overwrite)
     matcher = create_matcher(args.matcher, **_parse_options(args.matcher_option))
     out = Path(args.out) if args.out else None
     on_pair = None
@@ -201,6 +224,7 @@ def _cmd_pairs(args) -> int:
         payload["errors_by_seed"] = [errors_for_json(row) for row in res["errors_by_seed"]]
         write_text_atomic(out / "results.json", json.dumps(payload, indent=2))
         plot_auc_curves(out / "auc_curve.png", {args.matcher: res["errors"]})
+        update_marker(out, "eval", ["results.json", "auc_curve.png", *(["viz"] if (out / "viz").is_dir() else [])])
         print(f"wrote {out}/results.json and {out}/auc_curve.png")
     return 0
 
@@ -208,9 +232,10 @@ def _cmd_pairs(args) -> int:
 def _cmd_scannet(args) -> int:
     from dm_vo.eval.scannet_e2e import make_jobs, parse_scene_list, run_scenes, write_reports
 
+    from dm_vo.output_guard import check_output, update_marker
+
+    check_output(args.out, "eval", inputs=[args.scans], overwrite=args.overwrite)
     scenes = parse_scene_list(args.scenes, args.scans)
-    if args.step < 1:
-        raise DmVoError(f"--step {args.step}: must be >= 1")
     jobs = make_jobs(args.scans, scenes, args.out, matcher=args.matcher, step=args.step, max_frames=args.max_frames,
                      fps=args.fps, extra_args=list(args.run_arg), timeout_s=args.timeout, align=args.align,
                      rpe_delta=args.rpe_delta, rpe_unit=args.rpe_unit, plots=not args.no_plots)
@@ -219,6 +244,7 @@ def _cmd_scannet(args) -> int:
               "rpe": f"{args.rpe_delta:g} {args.rpe_unit}", "parallel": f"ray {args.ray}" if args.ray else
               f"{args.workers} local workers"}
     paths = write_reports(results, args.out, config)
+    update_marker(args.out, "eval", [p.name for p in Path(args.out).iterdir()])  # reports and per-scene runs
     print(paths["md"].read_text())
     n_fail = sum(r["status"] != "ok" for r in results)
     for r in results:

@@ -16,6 +16,7 @@ from typing import Iterator
 
 import numpy as np
 
+from apps.arg_types import non_negative_float, positive_int
 from dm_vo.errors import DmVoError
 from dm_vo.types import Frame
 
@@ -28,15 +29,16 @@ def register(subparsers) -> None:
         "for 'dm-vo relocalize'.",
     )
     p.add_argument("source", nargs="+", help="sequence(s): 7-Scenes seq/scene folder, ScanNet export, TUM folder, image folder, MCAP")
-    p.add_argument("--out", required=True, help="map file to write (map.db)")
+    p.add_argument("--out", required=True, help="map file to write (map.db); an earlier dm-vo map there is replaced")
     p.add_argument("--poses", default="gt", help="'gt' (the source's ground truth, default) or a TUM trajectory file")
-    p.add_argument("--every", type=int, default=1, help="keep every N-th posed frame as a keyframe (default 1)")
-    p.add_argument("--matcher", default=None, help="matcher for triangulating monocular maps (default: sift)")
+    p.add_argument("--every", type=positive_int, default=1, help="keep every N-th posed frame as a keyframe (default 1)")
+    p.add_argument("--matcher", default=None, help="matcher for triangulating monocular maps: auto (default: "
+                   "DeepMatcher where it is fast and validated, else sift; stderr says which and why), sift, deepmatcher, ...")
     p.add_argument("--sequences", default=None, help="7-Scenes scene folder: sequence numbers to use, e.g. 2,3")
     p.add_argument("--intrinsics", default=None, help="camera fx,fy,cx,cy[,k1..] or a file, for sources without calibration")
-    p.add_argument("--max-frames", type=int, default=None, help="read at most this many frames per source")
-    p.add_argument("--max-dt", type=float, default=0.02, help="--poses FILE: max timestamp difference in s (default 0.02)")
-    p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    p.add_argument("--max-frames", type=positive_int, default=None, help="read at most this many frames per source")
+    p.add_argument("--max-dt", type=non_negative_float, default=0.02, help="--poses FILE: max timestamp difference in s (default 0.02)")
+    p.add_argument("--overwrite", action="store_true", help="replace --out even if it is not a dm-vo map")
     p.set_defaults(func=run)
 
 
@@ -70,22 +72,39 @@ def _tum_pose_lookup(path: str, max_dt: float):
     return pose_of
 
 
+def is_dm_vo_map(path: Path) -> bool:
+    """``path`` is a map.db we wrote (so replacing it loses nothing of the user's)."""
+    from dm_vo.mapdb import MapReader
+
+    try:
+        MapReader(path).close()
+    except DmVoError:
+        return False
+    return True
+
+
 def _frames(sources, max_frames: int | None) -> Iterator[Frame]:
+    from dm_vo.frame_checks import DEFAULT_MAX_IMAGE_SIDE, FrameSizeGuard
+
     for src in sources:
-        yield from itertools.islice(iter(src), max_frames)
+        # Frames above DEFAULT_MAX_IMAGE_SIDE are downscaled with their intrinsics and depth (as in 'dm-vo run').
+        guard = FrameSizeGuard(DEFAULT_MAX_IMAGE_SIDE, str(getattr(src, "path", "") or "source"),
+                               lambda m: print(f"dm-vo map: warning: {m}", file=sys.stderr))
+        yield from (guard(f) for f in itertools.islice(iter(src), max_frames))
 
 
 def run(args: argparse.Namespace) -> int:
     from dm_vo.mapdb import MapWriter
     from dm_vo.matchers import create_matcher
+    from dm_vo.matchers.auto import choose_matcher
     from dm_vo.reloc.localizer import LocalizerConfig
     from dm_vo.reloc.mapping import MappingConfig, build_map
 
-    out = Path(args.out)
-    if out.exists() and not args.overwrite:
-        raise DmVoError(f"{out}: already exists; pass --overwrite to replace it or choose another --out")
-    if args.every < 1:
-        raise DmVoError(f"--every {args.every}: must be >= 1")
+    from dm_vo.output_guard import check_output
+
+    inputs = [*args.source, *([args.poses] if args.poses != "gt" else [])]
+    out = check_output(args.out, "map", inputs=inputs, overwrite=args.overwrite, single_file=True,
+                       is_ours=is_dm_vo_map)
     sequences = None
     if args.sequences:
         try:
@@ -100,7 +119,9 @@ def run(args: argparse.Namespace) -> int:
         pose_of = None
     else:
         pose_of = _tum_pose_lookup(args.poses, args.max_dt)
-    matcher = create_matcher(args.matcher or LocalizerConfig().matcher)
+    choice = choose_matcher(args.matcher or LocalizerConfig().matcher)
+    print(choice.line(), file=sys.stderr, flush=True)
+    matcher = create_matcher(choice.name, **choice.options)
     total = sum((src.length_hint() or 0) for src in sources) or None
     if args.max_frames and total:
         total = min(total, args.max_frames * len(sources))

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import cv2
 
+from apps.arg_types import positive_int
 from dm_vo.errors import DmVoError
 
 IMAGE_EXTS = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm"}
@@ -31,8 +32,9 @@ def register(subparsers) -> None:
     p.add_argument("--intrinsics", default=None,
                    help="query camera fx,fy,cx,cy[,k1,k2,p1,p2[,k3]] in pixels of the query image (default: the map's camera)")
     p.add_argument("--json", action="store_true", help="print one JSON object per query instead of TUM lines")
-    p.add_argument("--matcher", default=None, help="matcher used to verify candidates (default: sift)")
-    p.add_argument("--top-k", type=int, default=None, help="keyframes verified per query (default 5)")
+    p.add_argument("--matcher", default=None, help="matcher used to verify candidates: auto (default: DeepMatcher "
+                   "where it is fast and validated, else sift; stderr says which and why), sift, deepmatcher, ...")
+    p.add_argument("--top-k", type=positive_int, default=None, help="keyframes verified per query (default 5)")
     p.add_argument("--config", default=None, help="YAML file of relocalization options (LocalizerConfig fields)")
     p.set_defaults(func=run)
 
@@ -97,11 +99,37 @@ def _load_config(path: str | None):
     return LocalizerConfig.from_mapping(data, str(p))
 
 
+def _load_query(path: Path, intrinsics: str | None):
+    """Query image (refused above 100 MPix from its header, downscaled above DEFAULT_MAX_IMAGE_SIDE with its
+    --intrinsics) and its intrinsics, or None for the map camera's."""
+    from dm_vo.frame_checks import DEFAULT_MAX_IMAGE_SIDE, check_image_pixels, downscale_image
+    from dm_vo.sources.files import image_header_size
+
+    try:
+        size = image_header_size(path)
+    except DmVoError:
+        size = None  # not a PNG/JPEG/BMP header: imread decides
+    if size is not None:
+        check_image_pixels(*size, str(path))
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if image is None:
+        raise DmVoError(f"{path}: not a readable image; pass PNG/JPEG files")
+    h, w = image.shape[:2]
+    check_image_pixels(w, h, str(path))
+    K = parse_intrinsics(intrinsics, w, h) if intrinsics else None
+    small, K = downscale_image(image, K, DEFAULT_MAX_IMAGE_SIDE)
+    if small is not image:
+        print(f"{path}: warning: downscaled from {w}x{h} to {small.shape[1]}x{small.shape[0]} "
+              f"(long side {DEFAULT_MAX_IMAGE_SIDE})", file=sys.stderr, flush=True)
+    return small, K
+
+
 def run(args: argparse.Namespace) -> int:
     import dataclasses
 
     from dm_vo.mapdb import MapReader
     from dm_vo.matchers import create_matcher
+    from dm_vo.matchers.auto import choose_matcher
     from dm_vo.reloc.localizer import Localizer
     from dm_vo.trajectory_io import format_tum_line
 
@@ -116,20 +144,22 @@ def run(args: argparse.Namespace) -> int:
     with MapReader(args.map_path) as reader:
         if len(reader) == 0:
             raise DmVoError(f"{args.map_path}: map has no keyframes; build it with 'dm-vo map' or 'dm-vo run'")
-        localizer = Localizer(reader, create_matcher(cfg.matcher), cfg)
+        choice = choose_matcher(cfg.matcher)
+        localizer = Localizer(reader, create_matcher(choice.name, **choice.options), cfg)
+        announce = choice.line()  # on stderr (stdout carries only poses), before the first query's result
         all_ok = True
         for i, q in enumerate(queries):
-            image = cv2.imread(str(q), cv2.IMREAD_COLOR)
-            if image is None:
-                raise DmVoError(f"{q}: not a readable image; pass PNG/JPEG files")
-            h, w = image.shape[:2]
-            K = parse_intrinsics(args.intrinsics, w, h) if args.intrinsics else None
+            image, K = _load_query(q, args.intrinsics)
             res = localizer.localize(image, K)
             t = query_timestamp(q, i)
             tum = format_tum_line(t, res.pose) if res.pose is not None else None
             all_ok &= res.localized
+            if announce:
+                print(announce, file=sys.stderr, flush=True)
+                announce = ""
             if args.json:
-                print(json.dumps({"query": str(q), "timestamp": t, **res.to_json(), "tum": tum}), flush=True)
+                print(json.dumps({"query": str(q), "timestamp": t, **res.to_json(), "tum": tum,
+                                  "matcher": choice.name}), flush=True)
             elif tum is not None:
                 print(tum, flush=True)
             if res.localized:

@@ -40,7 +40,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="texture source (default auto: photos when present, else procedural)")
     p.add_argument("--jpeg-quality", default="90", help="JPEG quality for JPEG-based formats (default 90)")
     p.add_argument("--no-depth", action="store_true", help="do not write depth")
-    p.add_argument("--force", action="store_true", help="replace OUT if it exists")
+    p.add_argument("--overwrite", "--force", dest="force", action="store_true",
+                   help="replace OUT even if it is not an earlier dm-vo synth result (never ., ~ or /)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -105,8 +106,10 @@ def run(args: argparse.Namespace) -> int:
     seed = _int("--seed", args.seed, 0, 2**63 - 1)
     quality = _int("--jpeg-quality", args.jpeg_quality, 1, 100)
     opts = build_options(args)
-    if out.exists() and not args.force:
-        raise DmVoError(f"{out}: already exists; choose another output or pass --force to replace it")
+    from dm_vo.output_guard import check_output
+    from dm_vo.synth.writers import WRITERS
+
+    check_output(out, "synth", overwrite=args.force, single_file=WRITERS[fmt].single_file, option="OUT")
 
     t0 = time.perf_counter()
     seq = make_sequence(n, size=size, seed=seed, **opts)
@@ -114,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
 
     bar = tqdm(total=n, desc=f"synth {fmt}", unit="frame", disable=args.quiet, file=sys.stderr, dynamic_ncols=True)
     try:
-        write_sequence(seq, out, fmt, depth=not args.no_depth, jpeg_quality=quality, overwrite=args.force,
+        write_sequence(seq, out, fmt, depth=not args.no_depth, jpeg_quality=quality, overwrite=True,  # checked above
                        on_frame=lambda f: bar.update(1))
     finally:
         bar.close()

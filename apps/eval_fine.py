@@ -21,13 +21,16 @@ from dataclasses import replace
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    from apps.user_errors import OneLineArgumentParser  # usage errors on one line
+
+    ap = OneLineArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", required=True, help="training config whose validation pairs to use")
     ap.add_argument("--checkpoint", required=True, help="training run .pt or shipped weights")
     ap.add_argument("--val-pairs", type=int, default=8, help="pairs per validation source (default 8)")
     ap.add_argument("--passes", default="1,2", help="fine_passes values to measure (default 1,2)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--out", default=None, help="also write the numbers as JSON")
+    ap.add_argument("--overwrite", action="store_true", help="replace --out even if it is not an eval_fine JSON")
     args = ap.parse_args(argv)
     from apps.user_errors import report_user_errors
 
@@ -38,10 +41,15 @@ def _run(args: argparse.Namespace) -> int:
     import torch
 
     from dm_vo.errors import DmVoError
+    from dm_vo.output_guard import check_output, json_with_keys
     from matcher.train.config import load_train_config
     from matcher.train.export import load_any
     from matcher.train.trainer import build_data
     from matcher.train.validate import evaluate_batches
+
+    if args.out:
+        check_output(args.out, "eval_fine", inputs=[args.config, args.checkpoint], overwrite=args.overwrite,
+                     single_file=True, is_ours=json_with_keys("checkpoint", "rows"))
 
     torch.set_num_threads(args.threads)
     try:

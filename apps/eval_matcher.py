@@ -232,7 +232,9 @@ def apply_refinement_options(model, fine_passes: int | None, symmetric_fine: boo
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    from apps.user_errors import OneLineArgumentParser  # usage errors on one line
+
+    ap = OneLineArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--checkpoint", default=None, help="DeepMatcher checkpoint (training run .pt or shipped weights)")
     ap.add_argument("--size", default="640x480", help="DeepMatcher input WxH (default 640x480)")
     ap.add_argument("--pairs-dir", default=str(DEFAULT_PAIRS), help="ScanNet pairs directory (images/ + pairs file)")
@@ -254,6 +256,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="refine in both directions and average (default: the checkpoint's setting)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--out", default=None, help="write the results as JSON (and a .md table beside it)")
+    ap.add_argument("--overwrite", action="store_true", help="replace --out even if it is not an eval_matcher JSON")
     args = ap.parse_args(argv)
 
     import torch
@@ -266,6 +269,11 @@ def main(argv: list[str] | None = None) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     from dm_vo.errors import DmVoError
+    from dm_vo.output_guard import check_output, json_with_keys
+
+    if args.out:
+        check_output(args.out, "eval_matcher", inputs=[args.checkpoint] if args.checkpoint else [],
+                     overwrite=args.overwrite, single_file=True, is_ours=json_with_keys("checkpoint", "results"))
 
     matchers: dict = {}
     if args.checkpoint:

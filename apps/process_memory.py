@@ -25,3 +25,4 @@ def limit_malloc_arenas(n: int = 2) -> bool:
         return bool(libc.mallopt(_M_ARENA_MAX, int(n)))
     except (OSError, AttributeError):
         return False
+

@@ -26,6 +26,12 @@ Old keyframes' images, depth and points come back from a ``KeyframeStore`` when 
 (``run_sequence`` reads them from the map.db it is writing; the default ``MemoryKeyframeStore`` keeps them
 compressed in RAM, for tests and scripts) and their features are re-extracted, with an LRU of
 ``reloc_cache_keyframes`` loaded keyframes.
+
+Depth validity (``dm_vo.frame_checks.check_depth``): NaN / inf / out-of-range depth becomes 0; a frame with less than
+``min_depth_fraction`` valid depth is processed without depth. Until the first keyframe the mode follows the frames
+(monocular while none has usable depth, RGB-D from the first that has); in an RGB-D run a frame without usable
+depth is tracked against depth keyframes and, when it must become a keyframe, gets triangulated points at the
+reference's metric scale. It never starts a segment: a frame nothing can track is ``lost``, never a pose invented.
 """
 
 from __future__ import annotations
@@ -33,11 +39,14 @@ from __future__ import annotations
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field, replace
-from typing import Any, Callable, Protocol
+from typing import Any, Callable, ClassVar, Protocol
 
 import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 
+from dm_vo.config_merge import FRACTION, NON_NEGATIVE, POSITIVE, at_least, between
+from dm_vo.frame_checks import check_depth
 from dm_vo.frame_records import FrameRecords, to_pose
 from dm_vo.geometry.pnp import PnPConfig, solve_pnp
 from dm_vo.geometry.scale import SparseDepth, backproject, depth_at, scale_from_known_depth
@@ -50,6 +59,7 @@ from dm_vo.geometry.two_view import (
     normalize_points,
 )
 from dm_vo.graph import GraphConfig, PoseGraph, sigmas_from_inliers
+from dm_vo.local_ba import LocalBA, LocalBAConfig
 from dm_vo.mapdb import decode_depth_png, encode_depth_png
 from dm_vo.matchers.base import Matcher, Matches
 from dm_vo.reloc.descriptor import global_descriptor
@@ -60,7 +70,7 @@ from dm_vo.types import Frame, Intrinsics, LoopConstraint
 
 @dataclass
 class FrontendConfig:
-    """Keyframe policy and tracking-loss settings (``configs/vo.yaml`` section ``frontend``)."""
+    """Keyframe policy and tracking-loss settings (``dm_vo/configs/vo.yaml`` section ``frontend``)."""
 
     recent_keyframes: int = 2  # older keyframes a new keyframe is also linked to (and tracking falls back to)
     kf_min_inliers: int = 100  # tracked inliers below this: the frame becomes a keyframe
@@ -75,6 +85,7 @@ class FrontendConfig:
     use_depth: bool = True  # use the source's depth when it has some (metric scale)
     depth_min: float = 0.05
     depth_max: float = 50.0
+    min_depth_fraction: float = 0.1  # less of a frame's depth finite and in [depth_min, depth_max]: not usable
     mono_init_parallax_deg: float = 2.0  # monocular initialisation needs this much parallax
     mono_init_max_frames: int = 60  # restart initialisation from the current frame after this many tries
     mono_init_baseline: float = 1.0  # map units of the first keyframe baseline
@@ -95,6 +106,25 @@ class FrontendConfig:
     reloc_verify_after_gap: bool = True  # first frame after skipped/lost ones: tracking needs the reloc_min_* too
     reuse_keyframes: bool = True  # revisited place: track an old keyframe there (+ loop factor) instead of a new one
     reuse_candidates: int = 3  # nearest old keyframes (by pose) tried before a new keyframe is made
+
+    RANGES: ClassVar[dict] = {  # checked by dm_vo.config_merge.merge_config
+        "recent_keyframes": at_least(1), "kf_min_inliers": NON_NEGATIVE, "kf_inlier_ratio": FRACTION,
+        "kf_parallax_deg": POSITIVE, "kf_rotation_deg": POSITIVE, "kf_translation_ratio": POSITIVE,
+        "min_track_inliers": at_least(1), "max_lost_frames": NON_NEGATIVE, "blank_std": NON_NEGATIVE,
+        "blur_ratio": FRACTION, "depth_min": NON_NEGATIVE, "depth_max": POSITIVE, "min_depth_fraction": FRACTION,
+        "mono_init_parallax_deg": POSITIVE,
+        "mono_init_max_frames": at_least(1), "mono_init_baseline": POSITIVE, "mono_min_tri_angle_deg": NON_NEGATIVE,
+        "mono_ratio_parallax_deg": between(0, 180), "assoc_radius_px": NON_NEGATIVE,
+        "min_structure_points": NON_NEGATIVE, "scale_seed_points": at_least(1), "direct_pnp_reproj_px": POSITIVE,
+        "reloc_candidates": at_least(1), "reloc_min_inliers": at_least(1), "reloc_min_inlier_ratio": FRACTION,
+        "reloc_min_score": between(-1, 1), "reloc_cache_keyframes": NON_NEGATIVE, "reuse_candidates": at_least(1),
+    }
+
+    def validate(self) -> str | None:
+        """The cross-field problem of these settings, or None (run by merge_config)."""
+        if self.depth_min >= self.depth_max:
+            return f"depth_min {self.depth_min:g} must be below depth_max {self.depth_max:g}"
+        return None
 
 
 @dataclass
@@ -237,6 +267,7 @@ class Frontend:
         graph: GraphConfig | None = None,
         loop_detector: LoopDetector | None = None,
         keyframe_store: KeyframeStore | None = None,
+        local_ba: LocalBAConfig | None = None,
     ):
         self.matcher = matcher
         self.cfg = config or FrontendConfig()
@@ -245,6 +276,10 @@ class Frontend:
         # Direct PnP replaces the essential matrix's 1 px gate on tracking frames: its own inlier bar is as tight.
         self._direct_pnp_cfg = replace(self.pnp_cfg, reproj_px=self.cfg.direct_pnp_reproj_px)
         self.graph = PoseGraph(graph)
+        # Local bundle adjustment over the newest keyframes (dm_vo.local_ba): fed by every keyframe edge's matches.
+        self.local_ba = None
+        if local_ba is not None and local_ba.enabled:
+            self.local_ba = LocalBA(local_ba, (self.cfg.depth_min, self.cfg.depth_max))
         self.loop_detector = loop_detector
         self._kfs: dict[int, _Keyframe] = {}  # feature cache: current + recent keyframes (+ last of the old segment)
         self._kf_order: list[int] = []
@@ -273,16 +308,28 @@ class Frontend:
         self._seg_parent: dict[int, int] = {}
         self.stats = {"frames": 0, "tracked": 0, "skipped": 0, "lost_frames": 0, "tracking_losses": 0,
                       "segments": 0, "reconnections": 0, "loop_closures": 0, "rotation_only": 0,
-                      "relocalizations": 0, "keyframe_reuses": 0}
+                      "relocalizations": 0, "keyframe_reuses": 0, "invalid_depth_frames": 0,
+                      "keyframes_without_depth": 0, "local_ba_runs": 0}
+        self.warnings: list[str] = []  # one line per kind of input problem met (unusable depth), first frame named
+        self._depth_problems: set[str] = set()  # kinds of unusable depth already warned about
+        self.first_depth_problem = ""
+        self._mode_fixed = False  # mono / RGB-D is decided by the first keyframe
         self._edges: set[tuple[int, int]] = set()  # keyframe pairs joined by an odometry or reuse factor (unordered)
         self._loop_pairs: set[tuple[int, int]] = set()  # keyframe pairs joined by a loop-detector factor
         self.timings = {"matcher": 0.0, "geometry": 0.0, "graph": 0.0}
+        if self.local_ba is not None:
+            self.timings["local_ba"] = 0.0
 
     # ----- per-frame entry point -------------------------------------------------------------------
     def process(self, frame: Frame) -> FrameResult:
         self.stats["frames"] += 1
         t0 = {k: v for k, v in self.timings.items()}
-        res = self._process(frame)
+        res = self._process(self._usable_depth(frame))
+        if not self._mode_fixed and self._next_kf > 0:
+            self._mode_fixed = True
+            if self.mono and self.stats["invalid_depth_frames"]:
+                self.warnings.append(f"frame {frame.index}: no frame before tracking started had usable depth, so "
+                                     "the run is monocular (no metric scale)")
         self._gap = res.status not in ("tracked", "keyframe")
         res.timings = {k: self.timings[k] - t0[k] for k in self.timings}
         return res
@@ -292,8 +339,15 @@ class Frontend:
         if bad:
             self.stats["skipped"] += 1
             return FrameResult(frame.index, frame.timestamp, "skipped", reason=bad)
-        if self.mono is None:
-            self.mono = not (self.cfg.use_depth and frame.depth is not None)
+        if self._next_kf == 0:
+            # Until the first keyframe the mode follows the frame: RGB-D from the first frame with usable depth
+            # (a monocular initialisation waiting for parallax is dropped), monocular while there is none.
+            mono = not (self.cfg.use_depth and frame.depth is not None)
+            if self.mono and not mono:
+                self._init = None
+                self.warnings.append(f"frame {frame.index}: the first frame with usable depth; RGB-D tracking starts "
+                                     "here, the frames before it are not tracked")
+            self.mono = mono
         self._last_intrinsics = frame.intrinsics
         feats = self._extract(frame.image)
         if self._current is None:
@@ -363,7 +417,26 @@ class Frontend:
         return FrameResult(frame.index, frame.timestamp, "tracked", pose, kf.id, rel.matches, rel.inliers,
                            reason=reason)
 
-    # ----- image checks ------------------------------------------------------------------------------
+    # ----- image and depth checks --------------------------------------------------------------------
+    def _usable_depth(self, frame: Frame) -> Frame:
+        """The frame with NaN / inf / out-of-range depth set to 0, or without depth (``meta["depth_problem"]``
+        says why) when too little of it is valid: such a frame is tracked without depth (see ``_needs_keyframe``)."""
+        if frame.depth is None or not self.cfg.use_depth:
+            return frame
+        c = self.cfg
+        chk = check_depth(frame.depth, c.depth_min, c.depth_max, c.min_depth_fraction)
+        if chk.depth is frame.depth:
+            return frame
+        if chk.depth is not None:
+            return replace(frame, depth=chk.depth)
+        self.stats["invalid_depth_frames"] += 1
+        if chk.kind not in self._depth_problems:
+            self._depth_problems.add(chk.kind)
+            self.first_depth_problem = self.first_depth_problem or f"frame {frame.index}: {chk.problem}"
+            self.warnings.append(f"frame {frame.index} ({frame.name or 'no name'}): {chk.problem}; frames with "
+                                 "unusable depth are tracked without depth where possible")
+        return replace(frame, depth=None, meta={**frame.meta, "depth_problem": chk.problem})
+
     def _image_problem(self, image: np.ndarray) -> str:
         gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
         small = cv2.resize(gray, (160, max(1, round(160 * gray.shape[0] / gray.shape[1]))), interpolation=cv2.INTER_AREA)
@@ -485,10 +558,13 @@ class Frontend:
 
     # ----- keyframes ---------------------------------------------------------------------------------
     def _needs_keyframe(self, kf: _Keyframe, rel: _Relative, frame: Frame) -> bool:
-        if not self.mono and frame.depth is None:
-            return False  # a depth run needs depth in its keyframes
         if kf is not self._current:
             return True  # tracked only by an older keyframe: the current one has lost overlap
+        if not self.mono and frame.depth is None:
+            # A depth run prefers keyframes with depth: a frame without usable depth becomes one (with triangulated,
+            # metric points: the monocular fallback) only when the keyframe's overlap is about to be lost.
+            overlap = max(rel.two_view.num_inliers, rel.num_inliers)
+            return overlap < self.cfg.kf_min_inliers or overlap < self.cfg.kf_inlier_ratio * max(kf.first_inliers, 1)
         return self._left_keyframe(kf, rel)
 
     def _left_keyframe(self, kf: _Keyframe, rel: _Relative) -> bool:
@@ -534,6 +610,13 @@ class Frontend:
         s_rot, s_t = sigmas_from_inliers(rel.num_inliers, rel.rms_px, self._focal(), median_depth, self.graph.config)
         self.graph.add_between(i, j, rel.T_kc, s_rot, s_t)
         self._edges.add(_pair(i, j))
+        if self.local_ba is not None:
+            # The edge's geometric inliers: PnP's, plus the essential matrix's (monocular PnP only sees matches
+            # that already have triangulated depth, the new points would never enter a track).
+            use = rel.inliers.copy()
+            if rel.two_view.ok and len(rel.two_view.inliers) == len(use):
+                use |= rel.two_view.inliers
+            self.local_ba.add_pair(i, j, rel.matches.kpts0[use], rel.matches.kpts1[use])
 
     def _reuse(self, frame: Frame, feats: Any, kf: _Keyframe, rel: _Relative,
                pose: np.ndarray) -> tuple[_Keyframe, _Relative] | None:
@@ -587,13 +670,15 @@ class Frontend:
     def _add_keyframe(self, frame: Frame, feats: Any, ref: _Keyframe, rel: _Relative) -> KeyframeEvent | None:
         new = self._new_kf(frame, feats)
         uv = zc = None
-        if self.mono:
+        if new.depth is None:  # monocular, or a depth run's frame without usable depth (metric: rel is)
             uv, zc = self._mono_structure(ref, frame, rel)
             if len(zc) < self.cfg.min_structure_points:
                 self._next_kf -= 1
                 return None  # not enough structure yet: keep tracking against the old keyframe
             new.sparse = SparseDepth(uv, zc)
             new.median_depth = float(np.median(zc))
+            if not self.mono:
+                self.stats["keyframes_without_depth"] += 1
         pose = self.graph.pose(ref.id) @ rel.T_kc
         t = time.perf_counter()
         self.graph.add_pose(new.id, pose)
@@ -608,9 +693,37 @@ class Frontend:
         t = time.perf_counter()
         self.graph.update()
         self.timings["graph"] += time.perf_counter() - t
+        if self.local_ba is not None:
+            self._refine_window()
+            if uv is not None and new.sparse is not None:
+                uv, zc = new.sparse.uv, new.sparse.z  # the map gets the refined points
         pose = self.graph.pose(new.id)
         self._last_pose = pose
         return KeyframeEvent(new.id, frame, pose, uv, zc, new.descriptor)
+
+    def _refine_window(self) -> None:
+        """Local BA over the newest keyframes; its relative poses of consecutive keyframes become (replace) BA edges
+        of the pose graph, so the window's poses, and the tracking frames attached to them, move with it."""
+        ba = self.local_ba
+        t = time.perf_counter()
+        res = ba.optimize({k: self.graph.pose(k) for k in ba.keyframes() if k in self.graph})
+        if res is not None:
+            scale = ba.cfg.edge_sigma_scale
+            edges = []
+            for i, j, T, shared, md in res.edges:
+                s_rot, s_t = sigmas_from_inliers(shared, res.rms_after_px, self._focal(), md, self.graph.config)
+                edges.append((i, j, T, scale * s_rot, scale * s_t))
+            self.graph.set_local_ba_edges(edges)
+            self.stats["local_ba_runs"] += 1
+            # Keyframes with sparse (triangulated) structure track and triangulate with the refined landmarks
+            # from now on: otherwise their two-view points would carry the pre-BA scale into the next keyframes.
+            for kf in self._kfs.values():
+                if kf.depth is None and kf.sparse is not None and kf.id in res.poses:
+                    uv, z = res.points_in(kf.id)
+                    if len(z) >= self.cfg.min_structure_points:
+                        kf.sparse = _merge_sparse(kf.sparse, uv, z, self.cfg.assoc_radius_px)
+                        kf.median_depth = float(np.median(kf.sparse.z))
+        self.timings["local_ba"] += time.perf_counter() - t
 
     def _link_recent(self, new: _Keyframe, ref: _Keyframe) -> None:
         """Extra edges to recent keyframes, and reconnection attempts to other segments: the previous segment's
@@ -645,6 +758,8 @@ class Frontend:
     def _register(self, kf: _Keyframe) -> None:
         """Remember a new graph keyframe for relocalization: descriptor, segment, and its data in the store."""
         self._find(kf.segment)
+        if self.local_ba is not None:
+            self.local_ba.add_keyframe(kf.id, kf.frame.intrinsics, kf.depth)
         if not self.cfg.relocalize:
             return
         kf.descriptor = global_descriptor(kf.frame.image)
@@ -816,7 +931,9 @@ class Frontend:
         """First keyframe of a segment (depth runs): anchored at the last known pose."""
         if frame.depth is None:
             self.stats["lost_frames"] += 1
-            return FrameResult(frame.index, frame.timestamp, "lost", reason="no depth to start a segment")
+            why = frame.meta.get("depth_problem", "the frame has no depth")
+            return FrameResult(frame.index, frame.timestamp, "lost",
+                               reason=f"no usable depth to start a segment ({why})")
         kf = self._new_kf(frame, feats)
         self._begin(kf, self._last_pose if pose is None else pose)
         self._records.append(frame.index, frame.timestamp, kf.id, np.eye(4), frame.gt_pose)
@@ -852,7 +969,7 @@ class Frontend:
         if self.mono:
             return self._mono_initialise(frame, feats)
         res = self._start_segment(frame, feats)
-        res.reason = reason + "; new segment"
+        res.reason = f"{reason}; new segment" if res.status == "keyframe" else f"{reason}; {res.reason}"
         return res
 
     def _mono_initialise(self, frame: Frame, feats: Any) -> FrameResult:
@@ -937,6 +1054,19 @@ class Frontend:
             kf_poses=np.array([kf_poses[k] for k in kids]).reshape(-1, 4, 4),
             gt_poses=[g if h else None for g, h in zip(gts, recs["has_gt"])],
         )
+
+
+def _merge_sparse(old: SparseDepth, uv: np.ndarray, z: np.ndarray, radius: float) -> SparseDepth:
+    """Refined points (``uv``, ``z``) replace a keyframe's sparse depth where they exist; its other points are kept,
+    rescaled by the median refined / old depth ratio of the points both have (one scale in the keyframe)."""
+    old_z = old.lookup(uv, radius)
+    both = old_z > 0
+    ratio = float(np.median(z[both] / old_z[both])) if both.sum() >= 5 else 1.0
+    far = np.ones(len(old), bool)
+    if len(old) and len(uv):
+        d, _ = cKDTree(uv).query(old.uv, k=1, distance_upper_bound=radius)
+        far = ~np.isfinite(d)
+    return SparseDepth(np.vstack((uv, old.uv[far])), np.concatenate((z, ratio * old.z[far])))
 
 
 def _pair(i: int, j: int) -> tuple[int, int]:

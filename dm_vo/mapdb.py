@@ -25,7 +25,6 @@ import datetime as _dt
 import json
 import os
 import sqlite3
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
@@ -33,6 +32,7 @@ from typing import Iterator
 import cv2
 import numpy as np
 
+from dm_vo.atomic import make_temp
 from dm_vo.errors import DmVoError
 from dm_vo.types import Intrinsics
 
@@ -82,8 +82,39 @@ def encode_depth_png(depth_m: np.ndarray) -> bytes:
 
 
 def decode_depth_png(data: bytes) -> np.ndarray:
-    mm = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    """uint16 PNG (millimetres) -> float32 metres; DmVoError when the bytes are not such a PNG."""
+    mm = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if isinstance(data, bytes) and data else None
+    if mm is None or mm.ndim != 2 or mm.dtype != np.uint16:
+        raise DmVoError("map.db: a depth map is not a 16-bit single-channel PNG; the map is corrupt, rebuild it")
     return mm.astype(np.float32) / 1000.0
+
+
+DIST_COUNTS = (4, 5, 8, 12, 14)  # OpenCV distortion model sizes
+
+
+def _blob_floats(blob, dtype, n: int | None) -> np.ndarray | None:
+    """A blob of ``dtype`` values (exactly ``n`` of them when given, else at least one), all finite; else None."""
+    if not isinstance(blob, bytes) or not blob or len(blob) % np.dtype(dtype).itemsize:
+        return None
+    a = np.frombuffer(blob, dtype).copy()
+    return a if (n is None or a.size == n) and np.all(np.isfinite(a)) else None
+
+
+def _real(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and bool(np.isfinite(v))
+
+
+def _dist(text) -> tuple[float, ...] | None | str:
+    """The stored distortion JSON as a tuple (None when absent), or a string saying why it is unusable."""
+    if text is None:
+        return None
+    try:
+        vals = json.loads(text) if isinstance(text, str) else None
+    except ValueError:
+        vals = None
+    if not isinstance(vals, list) or len(vals) not in DIST_COUNTS or not all(_real(v) for v in vals):
+        return "dist is not a JSON list of 4, 5, 8, 12 or 14 numbers"
+    return tuple(float(v) for v in vals)
 
 
 class MapWriter:
@@ -91,10 +122,7 @@ class MapWriter:
 
     def __init__(self, path: str | os.PathLike, meta: dict[str, str] | None = None, jpeg_quality: int = 90):
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent)
-        os.close(fd)
-        self._tmp = Path(tmp)
+        self._tmp = make_temp(self.path)  # named as dm_vo.atomic's temporaries: a killed run's is cleaned up
         self._tmp.unlink()
         self._db = sqlite3.connect(self._tmp)
         self._db.executescript(_SCHEMA)
@@ -203,7 +231,7 @@ class MapReader:
         try:
             self._db = sqlite3.connect(f"file:{self.path.resolve()}?mode=ro", uri=True)
             rows = self._db.execute("SELECT key, value FROM meta").fetchall()
-        except sqlite3.DatabaseError:
+        except (sqlite3.Error, UnicodeDecodeError):
             raise DmVoError(f"{self.path}: not a dm-vo map (not an SQLite database or corrupt); rebuild it with 'dm-vo map'") from None
         self.meta = dict(rows)
         if self.meta.get("format") != FORMAT_NAME:
@@ -212,38 +240,52 @@ class MapReader:
             version = int(self.meta.get("schema_version", ""))
         except ValueError:
             raise DmVoError(f"{self.path}: map has an unreadable schema version; rebuild it") from None
+        if version < 1:
+            raise DmVoError(f"{self.path}: map has an unreadable schema version ({version}); rebuild it")
         if version > SCHEMA_VERSION:
             raise DmVoError(f"{self.path}: map schema version {version} is newer than this dm-vo ({SCHEMA_VERSION}); upgrade dm-vo")
         try:
             self._db.execute("SELECT id FROM keyframes LIMIT 1").fetchall()
-        except sqlite3.DatabaseError:
+        except (sqlite3.Error, UnicodeDecodeError):
             raise DmVoError(f"{self.path}: map is corrupt (keyframes table unreadable); rebuild it") from None
 
     def __len__(self) -> int:
         return int(self._query("SELECT COUNT(*) FROM keyframes")[0][0])
 
     def keyframe_ids(self) -> list[int]:
-        return [r[0] for r in self._query("SELECT id FROM keyframes ORDER BY id")]
+        ids = [r[0] for r in self._query("SELECT id FROM keyframes ORDER BY id")]
+        if not all(isinstance(i, int) for i in ids):
+            raise self._corrupt("a keyframe id is not an integer")
+        return ids
+
+    def _corrupt(self, what: str) -> DmVoError:
+        return DmVoError(f"{self.path}: map is corrupt ({what}); rebuild it with 'dm-vo map' or 'dm-vo run'")
 
     def descriptors(self) -> tuple[list[int], np.ndarray | None]:
         """All keyframe ids with a global descriptor, and the descriptors stacked [M,D] (None if there are none)."""
         ids, descs = [], []
         for kf_id, blob in self._query("SELECT id, descriptor FROM keyframes WHERE descriptor IS NOT NULL ORDER BY id"):
+            d = _blob_floats(blob, np.float32, None)
+            if d is None or (descs and d.size != descs[0].size):
+                raise self._corrupt(f"keyframe {kf_id}: descriptor is not float32 values of the common length")
             ids.append(kf_id)
-            descs.append(np.frombuffer(blob, np.float32))
+            descs.append(d)
         return ids, (np.stack(descs) if descs else None)
 
     def poses(self) -> dict[int, np.ndarray]:
-        return {
-            kf_id: np.frombuffer(blob, np.float64).reshape(4, 4).copy()
-            for kf_id, blob in self._query("SELECT id, pose FROM keyframes")
-        }
+        return {kf_id: self._pose(kf_id, blob) for kf_id, blob in self._query("SELECT id, pose FROM keyframes")}
+
+    def _pose(self, kf_id, blob) -> np.ndarray:
+        T = _blob_floats(blob, np.float64, 16)
+        if T is None:
+            raise self._corrupt(f"keyframe {kf_id}: pose is not 16 finite float64 values")
+        return T.reshape(4, 4)
 
     def _query(self, sql: str, params: tuple = ()) -> list[tuple]:
         """Run a read query; a file damaged past its header is a clear error, not a raw sqlite exception."""
         try:
             return self._db.execute(sql, params).fetchall()
-        except sqlite3.DatabaseError as e:
+        except (sqlite3.Error, UnicodeDecodeError) as e:
             raise DmVoError(f"{self.path}: map is corrupt ({e}); rebuild it with 'dm-vo map' or 'dm-vo run'") from None
 
     def keyframe(self, kf_id: int) -> Keyframe:
@@ -256,18 +298,32 @@ class MapReader:
         if row is None:
             raise DmVoError(f"{self.path}: no keyframe {kf_id} in the map")
         kid, ts, pose, fx, fy, cx, cy, w, h, dist, jpg, dpng, desc, name = row
-        image = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_UNCHANGED)
-        if image is None:
+        image = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_UNCHANGED) if isinstance(jpg, bytes) and jpg else None
+        if image is None or image.dtype != np.uint8:
             raise DmVoError(f"{self.path}: keyframe {kf_id} image is corrupt; rebuild the map")
+        if not (_real(ts) and all(_real(v) for v in (fx, fy, cx, cy)) and fx > 0 and fy > 0):
+            raise self._corrupt(f"keyframe {kf_id}: timestamp or intrinsics are not finite numbers, focal lengths > 0")
+        if not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in (w, h)):
+            raise self._corrupt(f"keyframe {kf_id}: image size {w!r}x{h!r} is not positive integers")
+        dist = _dist(dist)
+        if isinstance(dist, str):
+            raise self._corrupt(f"keyframe {kf_id}: {dist}")
+        descriptor = None if desc is None else _blob_floats(desc, np.float32, None)
+        if desc is not None and descriptor is None:
+            raise self._corrupt(f"keyframe {kf_id}: descriptor is not float32 values")
+        try:
+            depth = None if dpng is None else decode_depth_png(dpng)
+        except DmVoError:
+            raise self._corrupt(f"keyframe {kf_id}: depth is not a 16-bit PNG") from None
         return Keyframe(
             id=kid,
-            timestamp=ts,
-            pose=np.frombuffer(pose, np.float64).reshape(4, 4).copy(),
-            intrinsics=Intrinsics(fx, fy, cx, cy, w, h, None if dist is None else tuple(json.loads(dist))),
+            timestamp=float(ts),
+            pose=self._pose(kf_id, pose),
+            intrinsics=Intrinsics(float(fx), float(fy), float(cx), float(cy), w, h, dist),
             image=image,
-            depth=None if dpng is None else decode_depth_png(dpng),
-            descriptor=None if desc is None else np.frombuffer(desc, np.float32).copy(),
-            name=name or "",
+            depth=depth,
+            descriptor=descriptor,
+            name=name if isinstance(name, str) else "",
         )
 
     def keyframes(self) -> Iterator[Keyframe]:
@@ -279,6 +335,8 @@ class MapReader:
         rows = self._query("SELECT u, v, depth FROM keyframe_points WHERE keyframe_id=?", (int(kf_id),))
         if not rows:
             return np.zeros((0, 2)), np.zeros((0,))
+        if not all(_real(v) for r in rows for v in r):
+            raise self._corrupt(f"keyframe {kf_id}: a sparse point is not three finite numbers")
         a = np.asarray(rows, dtype=np.float64)
         return a[:, :2], a[:, 2]
 

@@ -4,9 +4,12 @@ Outputs (``dm-vo run``): ``trajectory.tum`` (every tracked frame, camera-to-worl
 ``map.db`` (keyframes with optimised poses, images, depth or triangulated points, global descriptors),
 ``recording.rrd`` (rerun), ``trajectory.png`` (top and side views, ground truth when known) and
 ``summary.json`` (counts, fps, time breakdown, ATE when ground truth is known: SE(3)-aligned for metric depth
-runs, Sim(3) for monocular ones). A failure leaves no directory behind.
+runs, Sim(3) for monocular ones). A failure leaves no directory behind; a finished run is never lost to its
+evaluation (an ATE that cannot be computed is ``null`` with a line in ``warnings``). ``summary.json`` also counts
+frames without usable depth and untracked frames with their reasons. Frames above ``max_image_side`` are
+downscaled (``dm_vo.frame_checks``).
 
-Configuration: ``VOConfig`` holds the defaults; ``load_vo_config`` merges a YAML file (``configs/vo.yaml``
+Configuration: ``VOConfig`` holds the defaults; ``load_vo_config`` merges a YAML file (``dm_vo/configs/vo.yaml``
 documents every key) over them and rejects unknown keys.
 """
 
@@ -14,37 +17,45 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import os
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, ClassVar, Iterable
 
 import numpy as np
 import yaml
 
 from dm_vo.atomic import atomic_dir
-from dm_vo.config_merge import merge_config
+from dm_vo.config_merge import NON_NEGATIVE, between, merge_config
 from dm_vo.errors import DmVoError
+from dm_vo.frame_checks import DEFAULT_MAX_IMAGE_SIDE, FrameSizeGuard
 from dm_vo.frontend import Frontend, FrontendConfig, StoredKeyframe, VOTrajectory
 from dm_vo.geometry.pnp import PnPConfig
 from dm_vo.geometry.two_view import TwoViewConfig
 from dm_vo.graph import GraphConfig
+from dm_vo.local_ba import LocalBAConfig
 from dm_vo.mapdb import MapWriter
 from dm_vo.matchers import Matcher, create_matcher
+from dm_vo.matchers.auto import choose_matcher
 from dm_vo.trajectory_io import Trajectory, write_tum
 from dm_vo.transforms import invert_pose
 from dm_vo.types import Frame
 from dm_vo.viz.plots import plot_trajectories
 from dm_vo.viz.rerun_log import RerunConfig, RerunLogger
 
-REPO_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "vo.yaml"
+DEFAULT_CONFIG_FILE = Path(__file__).resolve().parent / "configs" / "vo.yaml"  # package data: every key, its default
+log = logging.getLogger("dm_vo.vo")
 
 
 @dataclass
 class MapConfig:
     descriptors: bool = True  # global descriptor per keyframe (retrieval for relocalization)
     jpeg_quality: int = 90
+
+    RANGES: ClassVar[dict] = {"jpeg_quality": between(1, 100)}  # checked by merge_config
 
 
 @dataclass
@@ -61,7 +72,7 @@ VO_MATCHER_DEFAULTS: dict[str, dict] = {"sift": {"contrast_threshold": 0.01}}
 
 @dataclass
 class VOConfig:
-    matcher: str = "sift"  # becomes "deepmatcher" once trained weights ship
+    matcher: str = "auto"  # auto: DeepMatcher where it is fast and validated for VO, else sift (dm_vo.matchers.auto)
     matcher_options: dict = field(default_factory=dict)
     frontend: FrontendConfig = field(default_factory=FrontendConfig)
     two_view: TwoViewConfig = field(default_factory=TwoViewConfig)
@@ -70,7 +81,11 @@ class VOConfig:
     rerun: RerunConfig = field(default_factory=RerunConfig)
     map: MapConfig = field(default_factory=MapConfig)
     loop_closure: LoopClosureConfig = field(default_factory=LoopClosureConfig)
+    local_ba: LocalBAConfig = field(default_factory=LocalBAConfig)  # sliding-window bundle adjustment (dm_vo.local_ba)
     max_frames: int = 0  # 0 = all
+
+    RANGES: ClassVar[dict] = {"max_frames": NON_NEGATIVE}  # checked by merge_config
+    max_image_side: int = DEFAULT_MAX_IMAGE_SIDE  # larger frames are downscaled (intrinsics, depth too); 0 = never
 
 
 def load_vo_config(
@@ -82,12 +97,16 @@ def load_vo_config(
     if path is not None:
         p = Path(path)
         if not p.is_file():
-            raise DmVoError(f"{p}: no such config file; see configs/vo.yaml for the format")
+            raise DmVoError(f"{p}: no such config file; see dm_vo/configs/vo.yaml (installed with dm-vo) for the format")
         try:
             data = yaml.safe_load(p.read_text()) or {}
         except yaml.YAMLError as e:
             line = getattr(getattr(e, "problem_mark", None), "line", None)
             raise DmVoError(f"{p}: invalid YAML{'' if line is None else f' near line {line + 1}'}; fix the syntax") from None
+        except UnicodeDecodeError:
+            raise DmVoError(f"{p}: not a text file (invalid UTF-8); give a YAML config file") from None
+        except OSError as e:
+            raise DmVoError(f"{p}: cannot read ({e.strerror or e.__class__.__name__}); check permissions") from None
         cfg = merge_config(cfg, data, str(p))
     if overrides:
         cfg = merge_config(cfg, overrides, overrides_from)
@@ -116,9 +135,14 @@ def config_to_dict(cfg: VOConfig) -> dict:
     return dataclasses.asdict(cfg)
 
 
+def _gt_frames(traj: VOTrajectory) -> list[int]:
+    """Tracked frames with a finite ground-truth pose (a NaN / inf one counts as none)."""
+    return [i for i, g in enumerate(traj.gt_poses) if g is not None and np.all(np.isfinite(g))]
+
+
 def _ate(traj: VOTrajectory, mono: bool) -> dict | None:
     """ATE of the tracked frames that have ground truth (Sim(3) monocular, SE(3) metric)."""
-    have = [i for i, g in enumerate(traj.gt_poses) if g is not None]
+    have = _gt_frames(traj)
     if len(have) < 3:
         return None
     from dm_vo.eval.trajectory_metrics import evaluate_ape
@@ -133,6 +157,50 @@ def _ate(traj: VOTrajectory, mono: bool) -> dict | None:
     out["rmse_percent_of_path"] = 100.0 * out["rmse"] / path_len if path_len > 0 else None
     out["_alignment_matrix"] = res.alignment
     return out
+
+
+def _evaluate(traj: VOTrajectory, mono: bool, warnings: list[str]) -> tuple[dict | None, np.ndarray | None]:
+    """ATE and the ground truth mapped into the VO frame (for the plot and recording). A finished run is never
+    lost to its evaluation: when the ATE cannot be computed (degenerate or non-finite positions) it is None and
+    ``warnings`` says why."""
+    bad_gt = sum(g is not None for g in traj.gt_poses) - len(_gt_frames(traj))
+    if bad_gt:
+        warnings.append(f"{bad_gt} ground-truth poses hold NaN or inf; the ATE leaves those frames out")
+    try:
+        ate = _ate(traj, mono)
+        if ate is None:
+            return None, None
+        A = ate.pop("_alignment_matrix")
+        if not np.isfinite(ate["rmse"]) or not np.all(np.isfinite(A)):
+            raise DmVoError("ATE: the alignment is not finite")
+        gts = np.stack([traj.gt_poses[i][:3, 3] for i in _gt_frames(traj)])
+        gt_vo = (gts - A[:3, 3]) @ np.linalg.inv(A[:3, :3]).T  # ground truth mapped into the VO frame
+        return ate, gt_vo
+    except (DmVoError, ValueError, np.linalg.LinAlgError) as e:
+        warnings.append(f"ATE not computed ({e}); the outputs are complete: compare trajectory.tum with the ground "
+                        "truth yourself, e.g. 'dm-vo eval' with another alignment")
+        return None, None
+
+
+def _nothing_tracked(where: str, n: int, frontend: Frontend, untracked: Counter) -> str:
+    """The one-line error of a run that tracked no frame: what happened to the frames, and what to try."""
+    s = frontend.stats
+    waiting = sum(c for r, c in untracked.items() if r.startswith("monocular initialisation"))
+    what = (f"{s['skipped']} blank/blurred, {s['lost_frames']} lost, {waiting} waiting for monocular initialisation "
+            f"of {n} frames")
+    if s["invalid_depth_frames"]:
+        what += f"; {s['invalid_depth_frames']} without usable depth, {frontend.first_depth_problem}"
+    todo = "check the images, the intrinsics and that the camera moves"
+    if waiting:
+        todo = ("the monocular initialisation saw too little parallax: give a longer sequence or lower "
+                "frontend.mono_init_parallax_deg" + (", or fix the depth" if s["invalid_depth_frames"] else ""))
+    return f"{where}: no frame could be tracked ({what}); {todo}"
+
+
+def _untracked(not_tracked: dict[int, str], traj: VOTrajectory) -> Counter:
+    """Reason -> number of frames that did not end up in the trajectory."""
+    tracked = set(traj.frame_indices)
+    return Counter(r for i, r in not_tracked.items() if i not in tracked)
 
 
 def _check_frame(frame: Frame, prev: Frame | None, where: str) -> None:
@@ -184,8 +252,10 @@ def run_sequence(
     else:
         cfg = load_vo_config(config)
     if matcher is None or isinstance(matcher, str):
-        name = matcher or cfg.matcher
-        matcher = create_matcher(name, **{**VO_MATCHER_DEFAULTS.get(name, {}), **cfg.matcher_options})
+        choice = choose_matcher(matcher or cfg.matcher)
+        name = choice.name
+        matcher = create_matcher(name, **{**choice.options, **VO_MATCHER_DEFAULTS.get(name, {}), **cfg.matcher_options})
+        matcher.choice = choice
     where = str(getattr(source, "path", "") or "frames")
     if loop_detector is None and cfg.loop_closure.enabled:
         from dm_vo.reloc.loop_closure import LoopConfig, LoopDetector
@@ -210,10 +280,13 @@ def run_sequence(
         except ImportError:  # relocalization package absent: NULL descriptors
             descriptor_fn = None
 
-    frontend = Frontend(matcher, cfg.frontend, cfg.two_view, cfg.pnp, cfg.graph, loop_detector)
+    warnings: list[str] = []
+    size_guard = FrameSizeGuard(cfg.max_image_side, where, warnings.append)
+    frontend = Frontend(matcher, cfg.frontend, cfg.two_view, cfg.pnp, cfg.graph, loop_detector, local_ba=cfg.local_ba)
+    not_tracked: dict[int, str] = {}  # frame index -> why it was not tracked (pending ones may be resolved later)
     t_decode = 0.0
     t_start = time.perf_counter()
-    with atomic_dir(out_dir) as tmp:
+    with atomic_dir(out_dir, command="run") as tmp:  # marked: a later run may replace it
         rec = RerunLogger(tmp / "recording.rrd", rerun, cfg.rerun) if cfg.rerun.enabled else None
         bar = _progress(total, progress)
         try:
@@ -233,9 +306,11 @@ def run_sequence(
                         break
                     t_decode += time.perf_counter() - t
                     _check_frame(frame, prev, where)
-                    prev = frame
                     n += 1
+                    frame = prev = size_guard(frame)  # the full-size frame is not kept
                     res = frontend.process(frame)
+                    if res.status in ("lost", "skipped", "pending"):
+                        not_tracked[frame.index] = res.reason or res.status
                     for ev in res.keyframes:
                         desc = None
                         if descriptor_fn is not None:  # the frontend's own (relocalization) descriptor when it has one
@@ -267,12 +342,9 @@ def run_sequence(
                 if n == 0:
                     raise DmVoError(f"{where}: the source yielded no frames; check the path and topic")
                 traj = frontend.finish()
+                untracked = _untracked(not_tracked, traj)
                 if len(traj.poses) == 0:
-                    s = frontend.stats
-                    raise DmVoError(
-                        f"{where}: no frame could be tracked ({s['skipped']} blank/blurred, {s['lost_frames']} lost of "
-                        f"{n}); check the images, the intrinsics and that the camera moves"
-                    )
+                    raise DmVoError(_nothing_tracked(where, n, frontend, untracked))
                 for kid, pose in zip(traj.kf_ids, traj.kf_poses):
                     mapw.update_pose(kid, pose)
                 mapw.set_meta("keyframes", len(traj.kf_ids))
@@ -280,13 +352,7 @@ def run_sequence(
             elapsed = time.perf_counter() - t_start
             write_tum(tmp / "trajectory.tum", Trajectory(traj.timestamps, traj.poses))
             write_tum(tmp / "keyframes.tum", Trajectory(traj.kf_timestamps, traj.kf_poses))
-            ate = _ate(traj, bool(frontend.mono))
-            gt_vo = None
-            if ate is not None:
-                A = ate["_alignment_matrix"]
-                gts = np.stack([g[:3, 3] for g in traj.gt_poses if g is not None])
-                sR = A[:3, :3]
-                gt_vo = (gts - A[:3, 3]) @ np.linalg.inv(sR).T  # ground truth mapped into the VO frame
+            ate, gt_vo = _evaluate(traj, bool(frontend.mono), warnings)
             if rec is not None:
                 rec.log_final(traj.poses[:, :3, 3], traj.kf_poses[:, :3, 3], gt_vo)
             # The VO frame is the first camera's (OpenCV: y down), so the top view is x-z.
@@ -294,9 +360,14 @@ def run_sequence(
             if ate is not None:
                 title += f", ATE {ate['alignment']} {ate['rmse'] * 100:.2f} cm"
             plot_trajectories(tmp / "trajectory.png", gt_vo, traj.poses[:, :3, 3], title=title, up_axis=1)
-            if ate is not None:
-                ate.pop("_alignment_matrix")
+            warnings = frontend.warnings + warnings
             summary = _summary(frontend, traj, n, elapsed, t_decode, matcher, where, ate, cfg)
+            summary["untracked_frames"] = n - len(traj.poses)
+            summary["untracked_reasons"] = dict(untracked.most_common())
+            summary["downscaled_frames"] = size_guard.downscaled
+            summary["warnings"] = warnings
+            for w in warnings:
+                log.warning("%s: warning: %s", where, w)
             (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         finally:
             if bar is not None:
@@ -312,10 +383,13 @@ def _summary(frontend: Frontend, traj: VOTrajectory, n: int, elapsed: float, t_d
     tm = dict(frontend.timings)
     tm["decode"] = t_decode
     tm["total"] = elapsed
-    tm["other"] = max(elapsed - sum(tm[k] for k in ("decode", "matcher", "geometry", "graph")), 0.0)
+    timed = ("decode", "matcher", "geometry", "graph", "local_ba")  # local_ba: only when enabled
+    tm["other"] = max(elapsed - sum(tm.get(k, 0.0) for k in timed), 0.0)
     return {
         "source": where,
         "matcher": getattr(matcher, "name", type(matcher).__name__),
+        "matcher_choice": choice.to_json() if (choice := getattr(matcher, "choice", None)) is not None else None,
+        "matcher_info": matcher.run_info() if hasattr(matcher, "run_info") else None,  # e.g. the input size used
         "mode": "monocular" if frontend.mono else "rgbd",
         "frames": n,
         "tracked_frames": len(traj.poses),
@@ -329,9 +403,12 @@ def _summary(frontend: Frontend, traj: VOTrajectory, n: int, elapsed: float, t_d
         "loop_closures": s["loop_closures"],
         "keyframe_reuses": s["keyframe_reuses"],
         "rotation_only_frames": s["rotation_only"],
+        "invalid_depth_frames": s["invalid_depth_frames"],  # depth not usable (NaN/inf/0/out of range): no depth
+        "keyframes_without_depth": s["keyframes_without_depth"],  # RGB-D run: keyframes with triangulated points
         "fps": n / elapsed if elapsed > 0 else None,
         "seconds": {k: round(v, 4) for k, v in tm.items()},
         "ate": ate,
         "graph": {"nodes": len(traj.kf_ids), "robust": cfg.graph.robust, "loop_kernel": cfg.graph.loop_robust,
                   "rejected_loops": int(getattr(frontend.graph, "rejected_loops", 0))},
+        "local_ba": {"enabled": frontend.local_ba is not None, "runs": s.get("local_ba_runs", 0)},
     }

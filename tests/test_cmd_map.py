@@ -82,7 +82,7 @@ def test_map_refuses_to_overwrite_and_bad_args(tmp_path, capsys):
     assert "already exists" in capsys.readouterr().err and out.read_bytes() == b"keep me"
     assert main(["map", str(tmp_path / "missing"), "--out", str(tmp_path / "x.db")]) == 1
     assert "no such file" in capsys.readouterr().err
-    assert main(["map", str(src), "--out", str(tmp_path / "y.db"), "--every", "0"]) == 1
+    assert main(["map", str(src), "--out", str(tmp_path / "y.db"), "--every", "0"]) == 2  # checked when parsed
     assert not (tmp_path / "x.db").exists() and not (tmp_path / "y.db").exists()
 
 
@@ -124,3 +124,19 @@ def test_map_from_7scenes(shared_data, tmp_path):
         assert kf.intrinsics.fx == 525.0 and kf.depth.shape == (480, 640) and 0.5 < (kf.depth > 0).mean() < 0.95
         R = kf.pose[:3, :3]
         np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-9)
+
+
+def test_map_downscales_frames_above_the_size_limit(tmp_path, capsys, monkeypatch):
+    import dm_vo.frame_checks as frame_checks
+
+    monkeypatch.setattr(frame_checks, "DEFAULT_MAX_IMAGE_SIDE", 160)  # the 2048 default, scaled to these frames
+    src = _write(tmp_path, "scannet")
+    out = tmp_path / "map.db"
+    assert main(["map", str(src), "--out", str(out), "--every", "4"]) == 0
+    err = capsys.readouterr().err
+    assert "downscaled from 320x240 to 160x120" in err
+    assert err.splitlines()[0].startswith("matcher: sift (auto: ")  # the default is auto; stderr says what it chose
+    with MapReader(out) as r:
+        kf = r.keyframe(r.keyframe_ids()[0])
+        assert kf.image.shape[:2] == (120, 160) and kf.intrinsics == _frames()[0].intrinsics.scaled(160, 120)
+        assert kf.depth is not None and kf.depth.shape == (120, 160)

@@ -35,6 +35,7 @@ def test_match_draws_and_prints_summary(pair, tmp_path, capsys):
     assert rc == 0
     line = capsys.readouterr().out.strip()
     assert len(line.splitlines()) == 1 and "matches" in line and "deepmatcher-cpu" in line
+    assert "(network input 88x64 vs 80x64)" in line  # 160x120 and 130x100 fitted into the checkpoint's 96x64 box
     k = int(line.split()[0])
     assert k > 0
     drawn = cv2.imread(str(out))
@@ -57,3 +58,27 @@ def test_bad_paths_are_one_line_errors(pair, tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert rc != 0 and len(err.splitlines()) == 1 and "checkpoint" in err
     assert not (tmp_path / "x.png").exists()
+
+
+def test_drawing_is_tagged_so_the_next_run_may_replace_it_but_not_a_users_png(tmp_path, capsys):
+    from apps.cmd_match import _save
+    from dm_vo.output_guard import png_tag
+
+    canvas = np.full((20, 30, 3), 128, np.uint8)
+    ours = tmp_path / "matches.png"
+    _save(str(ours), canvas)
+    assert png_tag(ours) == "match" and cv2.imread(str(ours)).shape == (20, 30, 3)
+    users = tmp_path / "users.png"
+    cv2.imwrite(str(users), canvas)
+    before = users.read_bytes()
+    img = tmp_path / "img.png"
+    cv2.imwrite(str(img), canvas)
+    assert main(["match", str(img), str(img), "--out", str(users)]) == 1
+    err = capsys.readouterr().err
+    assert "not written by dm-vo match; pass --overwrite" in err and err.count("\n") == 1
+    assert users.read_bytes() == before
+    for bad, words in [(b"", "empty file (0 bytes)"), (b"\x89PNG\r\n\x1a\n" + bytes(64), "not a readable image")]:
+        (tmp_path / "bad.png").write_bytes(bad)
+        assert main(["match", str(tmp_path / "bad.png"), str(img), "--out", str(ours)]) == 1
+        err = capsys.readouterr().err
+        assert words in err and err.count("\n") == 1 and "Traceback" not in err

@@ -62,6 +62,15 @@ def test_json_for_one_query(setup, capsys):
     np.testing.assert_allclose(quat_to_rot(np.array(vals[4:])), np.array(d["pose"])[:3, :3], atol=1e-6)
 
 
+def test_the_matcher_choice_comes_first_on_stderr_and_in_the_json(setup, capsys):
+    f = _frames()[3]
+    rc = main(["relocalize", "--map", str(setup / "map.db"), str(setup / "queries" / "000003.png"), "--json",
+               "--intrinsics", _K(f)])
+    cap = capsys.readouterr()
+    assert rc == 0 and cap.err.splitlines()[0].startswith("matcher: sift (auto: ")  # the default is auto
+    assert json.loads(cap.out)["matcher"] == "sift"
+
+
 def test_tum_lines_for_a_folder(setup, capsys):
     rc = main(["relocalize", "--map", str(setup / "map.db"), str(setup / "queries"), "--top-k", "3"])
     cap = capsys.readouterr()
@@ -121,11 +130,11 @@ def test_bad_maps_and_queries(setup, tmp_path, capsys):
         (["--map", str(setup / "map.db"), str(tmp_path / "missing.png")], "no such image"),
         (["--map", str(setup / "map.db"), str(notimg)], "not a readable image"),
         (["--map", str(setup / "map.db"), str(tmp_path / "emptydir")], "no such image"),
-        (["--map", str(setup / "map.db"), q, "--top-k", "0"], "top-k"),
+        (["--map", str(setup / "map.db"), q, "--top-k", "0"], "top-k", 2),  # checked when parsed: usage error
         (["--map", str(setup / "map.db"), q, "--matcher", "nope"], "unknown matcher"),
     ]
-    for args, words in cases:
-        assert main(["relocalize", *args]) == 1, args
+    for args, words, *code in cases:
+        assert main(["relocalize", *args]) == (code[0] if code else 1), args
         err = capsys.readouterr().err
         assert words in err and "Traceback" not in err, (args, err)
     assert hashlib.sha256(junk.read_bytes()).hexdigest() == digest
@@ -140,3 +149,51 @@ def test_config_file(setup, tmp_path, capsys):
     cfg.write_text("min_inlier: 3\n")
     assert main(["relocalize", "--map", str(setup / "map.db"), q, "--config", str(cfg)]) == 1
     assert "unknown relocalization option" in capsys.readouterr().err
+
+
+def test_large_query_is_downscaled_with_its_intrinsics_and_absurd_one_refused(setup, tmp_path, capsys, monkeypatch):
+    import struct
+    import zlib
+
+    import dm_vo.frame_checks as frame_checks
+
+    monkeypatch.setattr(frame_checks, "DEFAULT_MAX_IMAGE_SIDE", 320)  # the 2048 default, scaled to this map
+    f = _frames()[3]
+    big = tmp_path / "big.png"
+    cv2.imwrite(str(big), cv2.resize(f.image, (640, 480), interpolation=cv2.INTER_LINEAR))
+    K = f.intrinsics.scaled(640, 480)  # the query camera, in the query's own pixels
+    rc = main(["relocalize", "--map", str(setup / "map.db"), str(big), "--json",
+               "--intrinsics", f"{K.fx},{K.fy},{K.cx},{K.cy}"])
+    cap = capsys.readouterr()
+    d = json.loads(cap.out)
+    assert rc == 0 and d["localized"] and "downscaled from 640x480 to 320x240" in cap.err
+    assert not d["warnings"]  # the scaled intrinsics agree with the map camera
+    t, r = _err(np.array(d["pose"]), f.gt_pose)
+    assert t < 0.05 and r < 2.0
+    ihdr = struct.pack(">IIBBBBB", 20000, 20000, 8, 0, 0, 0, 0)
+    huge = tmp_path / "huge.png"  # header only: refused before decoding
+    huge.write_bytes(b"\x89PNG\r\n\x1a\n" + struct.pack(">I", 13) + b"IHDR" + ihdr
+                     + struct.pack(">I", zlib.crc32(b"IHDR" + ihdr)))
+    assert main(["relocalize", "--map", str(setup / "map.db"), str(huge)]) == 1
+    err = capsys.readouterr().err
+    assert "image is 20000x20000 (400 MPix), above the 100 MPix limit" in err and len(err.strip().splitlines()) == 1
+
+
+def test_mirrored_keyframe_and_far_off_intrinsics_are_not_localized(setup, tmp_path, capsys):
+    """Issue #16 class 3: both were answered "localized" with a confident wrong pose; now exit 2 with a reason."""
+    f = _frames()[4]  # a map keyframe
+    cv2.imwrite(str(tmp_path / "mirrored.png"), np.ascontiguousarray(f.image[:, ::-1]))
+    rc = main(["relocalize", "--map", str(setup / "map.db"), str(tmp_path / "mirrored.png"), "--json"])
+    d = json.loads(capsys.readouterr().out)
+    assert rc == 2 and d["localized"] is False and d["pose"] is None and d["tum"] is None and d["reason"] != "ok"
+    assert any(not c["passed"] for c in d["checks"])
+    q = str(setup / "queries" / "000005.png")
+    K = _frames()[5].intrinsics
+    rc = main(["relocalize", "--map", str(setup / "map.db"), q, "--json", f"--intrinsics=1000,1000,{K.cx},{K.cy}"])
+    cap = capsys.readouterr()
+    d = json.loads(cap.out)
+    assert rc == 2 and d["pose"] is None and "check --intrinsics" in d["reason"]
+    assert "NOT localized" in cap.err and "warning" in cap.err
+    rc = main(["relocalize", "--map", str(setup / "map.db"), q, "--json", f"--intrinsics={_K(_frames()[5])}"])
+    d = json.loads(capsys.readouterr().out)
+    assert rc == 0 and d["localized"] and all(c["passed"] for c in d["checks"])

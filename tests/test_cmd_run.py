@@ -31,13 +31,19 @@ def _err_line(capsys) -> str:
     return err[-1]
 
 
-def test_run_folder_with_depth(seq_dirs, tmp_path, capsys):
+def test_run_folder_with_depth(seq_dirs, tmp_path, capsys, monkeypatch):
+    import dm_vo.matchers.auto as auto
+
+    monkeypatch.setattr(auto, "VO_VALIDATED_WEIGHTS", frozenset())  # the default (auto) stays sift: a fast test
     folder, _ = seq_dirs
     out = tmp_path / "out"
     assert main(["run", str(folder), "--out", str(out), "--no-progress"]) == 0
-    line = capsys.readouterr().out
-    assert str(out) in line and '"frames": 14' in line
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith("matcher: sift (auto: ")  # the first line says what auto chose and why
+    assert str(out) in lines[-1] and '"frames": 14' in lines[-1]
     s = json.loads((out / "summary.json").read_text())
+    assert s["matcher"] == "sift" and s["matcher_choice"]["requested"] == "auto"
+    assert s["matcher_choice"]["reason"] in lines[0]
     assert s["mode"] == "rgbd" and s["tracked_frames"] == 14 and s["ate"]["rmse"] < 0.02
     assert len(read_tum(out / "trajectory.tum")) == 14
 
@@ -47,7 +53,7 @@ def test_run_mcap_monocular_default_out_dir(seq_dirs, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     cfg = tmp_path / "vo.yaml"
     cfg.write_text("frontend:\n  mono_init_parallax_deg: 1.0\nrerun:\n  image_every: 2\n")
-    assert main(["run", str(mcap), "--config", str(cfg), "--no-progress", "--max-frames", "12"]) == 0
+    assert main(["run", str(mcap), "--config", str(cfg), "--no-progress", "--max-frames", "12", "--matcher", "sift"]) == 0
     out = tmp_path / "runs" / "seq"
     s = json.loads((out / "summary.json").read_text())
     assert s["mode"] == "monocular" and s["frames"] == 12 and s["tracked_frames"] >= 8

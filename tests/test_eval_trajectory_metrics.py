@@ -170,3 +170,28 @@ def test_reproduces_evo_reference(shared_data):
         for k, v in printed.items():  # summary.txt prints 6 decimals
             assert abs(res.stats[k] - v) <= 5.1e-7 + 1e-6 * abs(v), (name, k)
         np.testing.assert_allclose(res.errors, err, rtol=1e-9, atol=1e-12, err_msg=name)
+
+
+@pytest.mark.parametrize("sync", [True, False])
+def test_nan_poses_are_dropped_not_an_svd_failure(sync):
+    ref = _spiral(60)
+    R, t = _rot([0, 0, 1], 0.3), np.array([0.5, -0.2, 0.1])
+    est = _transform(ref, R, t)
+    clean = tm.evaluate_ape(ref, est, "se3", sync=sync)
+    poses = est.poses.copy()
+    poses[7, 0, 3] = np.nan  # one NaN coordinate (issue #16: LinAlgError "SVD did not converge")
+    poses[20, 1, 1] = np.inf
+    res = tm.evaluate_ape(ref, Trajectory(est.timestamps, poses), "se3", sync=sync)
+    assert res.info["dropped_nonfinite"] == {"ref": 0, "est": 2} and len(res.errors) == len(clean.errors) - 2
+    assert res.stats["rmse"] == pytest.approx(0.0, abs=1e-9)
+    rpe = tm.evaluate_rpe(ref, Trajectory(est.timestamps, poses), 1, "frames", "se3", sync=sync)
+    assert rpe.info["dropped_nonfinite"]["est"] == 2 and np.isfinite(rpe.errors).all()
+
+
+def test_all_nan_trajectory_and_nan_positions_are_user_errors():
+    ref = _spiral(10)
+    bad = Trajectory(ref.timestamps, np.full_like(ref.poses, np.nan))
+    with pytest.raises(DmVoError, match="every estimated pose holds NaN"):
+        tm.evaluate_ape(ref, bad)
+    with pytest.raises(DmVoError, match="NaN or inf"):
+        tm.umeyama(np.array([[0, 0, 0], [1, 0, np.nan], [0, 1, 0.0]]), np.eye(3))

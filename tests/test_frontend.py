@@ -83,18 +83,26 @@ def _renumber(seq):
     return [dataclasses.replace(f, index=i, timestamp=i / 30.0) for i, f in enumerate(seq)]
 
 
-def test_blank_and_garbage_frames_are_survived(frames):
+@pytest.mark.parametrize("junk_depth", ["valid", "zero"])
+def test_blank_and_garbage_frames_are_survived(frames, junk_depth):
     rng = np.random.default_rng(0)
     blank = dataclasses.replace(frames[5], image=np.zeros_like(frames[5].image), gt_pose=None)
+    depth = frames[6].depth if junk_depth == "valid" else np.zeros_like(frames[6].depth)
     junk = [dataclasses.replace(frames[6], image=rng.integers(0, 256, frames[6].image.shape, dtype=np.uint8),
-                                depth=np.zeros_like(frames[6].depth)) for _ in range(5)]
+                                depth=depth) for _ in range(5)]
     seq = _renumber(list(frames[:6]) + [blank] + junk + list(frames[6:24]))
     fe = Frontend(create_matcher("sift"), FrontendConfig(max_lost_frames=2))
     results = []
     drive(fe, seq, results.append)
     st = [r.status for r in results]
     assert st[6] == "skipped" and "blank" in results[6].reason
-    assert fe.stats["lost_frames"] >= 2 and fe.stats["tracking_losses"] >= 1 and fe.stats["segments"] >= 2
+    assert fe.stats["lost_frames"] >= 2 and fe.stats["tracking_losses"] >= 1
+    if junk_depth == "valid":
+        assert fe.stats["segments"] >= 2  # a new segment starts on a garbage frame with depth
+    else:
+        # Garbage without usable depth cannot anchor a segment: it is lost (never a keyframe at an invented pose).
+        assert st[7:12] == ["lost"] * 5 and "no usable depth" in results[11].reason
+        assert fe.stats["segments"] == 1 and fe.stats["invalid_depth_frames"] == 5 and len(fe.warnings) == 1
     # Real frames after the garbage are tracked again.
     assert all(s in ("tracked", "keyframe") for s in st[-10:])
 
@@ -155,3 +163,62 @@ def test_loop_detector_pairs_already_joined_are_not_added_twice(frames):
     pairs = [tuple(sorted(graph.at(i).keys())) for i in range(graph.size()) if graph.at(i).size() == 2]
     assert len(pairs) == len(set(pairs))  # no keyframe pair carries two factors
     assert 1 <= fe.stats["loop_closures"] == fe.graph.num_loops <= len(tr.kf_ids) - 2
+
+
+# ----- invalid depth (issue #16, class 4) ------------------------------------------------------------------------
+def _depth(seq, fn, which=lambda i: True):
+    """``seq`` with ``fn(depth)`` as the depth of the frames ``which(i)`` selects."""
+    return [dataclasses.replace(f, depth=fn(f.depth.copy())) if which(i) else f for i, f in enumerate(seq)]
+
+
+@pytest.mark.parametrize("kind, expect", [("nan", "NaN/inf everywhere"), ("mm", "beyond depth_max")])
+def test_unusable_depth_falls_back_to_monocular(frames, kind, expect):
+    fn = (lambda d: np.full_like(d, np.nan)) if kind == "nan" else (lambda d: d * 1000.0)  # mm read as metres
+    fe = Frontend(create_matcher("sift"))
+    tr = drive(fe, _depth(frames[:20], fn))
+    assert fe.mono is True and fe.stats["invalid_depth_frames"] == 20
+    assert len(fe.warnings) == 2 and expect in fe.warnings[0] and "monocular" in fe.warnings[1]
+    # Tracked for real, never parked at the identity: the positions follow the ground truth (Sim(3)).
+    assert len(tr.poses) >= 15 and np.ptp(tr.poses[:, :3, 3], axis=0).max() > 1e-3
+    rmse, path = ate(tr, "sim3")
+    assert rmse < 0.1 * path
+
+
+def test_depth_run_frames_without_depth_become_metric_sparse_keyframes():
+    # Faster motion than the fixture, so keyframes are needed after the depth is gone (from frame 4 on).
+    seq = generate_sequence(30, size=(256, 192), seed=1, speed=1.0, turn_rate=40)
+    fe = Frontend(create_matcher("sift"))
+    results = []
+    tr = drive(fe, _depth(seq, np.zeros_like, lambda i: i >= 4), results.append)
+    assert fe.mono is False and fe.stats["invalid_depth_frames"] == 26
+    assert len(tr.poses) == 30 and fe.stats["keyframes_without_depth"] >= 1
+    events = [e for r in results for e in r.keyframes]
+    assert all(e.frame.depth is None and len(e.points_depth) >= 20 for e in events[1:])  # triangulated points
+    rmse, path = ate(tr, "se3")  # metric: no scale in the alignment
+    assert path > 0.5 and rmse < 0.03
+
+
+def test_rgbd_starts_at_the_first_frame_with_usable_depth(frames):
+    fe = Frontend(create_matcher("sift"))
+    results = []
+    tr = drive(fe, _depth(frames[:16], lambda d: np.full_like(d, np.inf), lambda i: i < 5), results.append)
+    assert fe.mono is False and tr.frame_indices[0] == 5 and len(tr.poses) == 11
+    assert results[5].status == "keyframe" and any("first frame with usable depth" in w for w in fe.warnings)
+    rmse, _ = ate(tr, "se3")
+    assert rmse < 0.01
+
+
+def test_partly_invalid_depth_is_cleaned_before_use(frames):
+    def spoil(d):
+        d[:, : d.shape[1] // 2] = np.nan
+        d[:10] = np.inf
+        d[-10:] = -1.0
+        return d
+
+    fe = Frontend(create_matcher("sift"))
+    results = []
+    tr = drive(fe, _depth(frames[:12], spoil), results.append)
+    assert fe.mono is False and fe.stats["invalid_depth_frames"] == 0 and not fe.warnings
+    d = results[0].keyframes[0].frame.depth
+    assert np.all(np.isfinite(d)) and np.all(d[:, : d.shape[1] // 2] == 0) and np.all(d[-10:] == 0)
+    assert len(tr.poses) == 12 and ate(tr, "se3")[0] < 0.01

@@ -85,7 +85,7 @@ def _ate(tr, first_n: int | None = None) -> float:
 def test_return_to_a_seen_place_relocalizes_in_run_sequence(parts, tmp_path):
     # Through run_sequence: old keyframes come back from the map.db being written; relocalizations in summary.json.
     frames = _renumber(parts["scan"] + parts["gap"] + parts["back"])
-    s = run_sequence(frames, tmp_path / "r", config={"rerun": {"enabled": False}}, progress=False)
+    s = run_sequence(frames, tmp_path / "r", matcher="sift", config={"rerun": {"enabled": False}}, progress=False)
     assert s["relocalizations"] >= 1
     assert s["segments"] == 1 and s["tracking_losses"] == 0 and s["reconnections"] == 0
     assert s["tracked_frames"] == len(frames) - NB

@@ -184,3 +184,64 @@ def test_points_many_at_once_and_length_mismatch(tmp_path):
     db = sqlite3.connect(path)
     assert db.execute("SELECT DISTINCT typeof(keyframe_id) FROM keyframe_points").fetchall() == [("integer",)]
     db.close()
+
+
+# ---------------------------------------------------------------- found by fuzzing (tests/test_fuzz_mapdb.py)
+@pytest.mark.parametrize("column, value, match", [
+    ("depth_png", b"\x89PNG not really", "depth is not a 16-bit PNG"),  # before: AttributeError on None.astype
+    ("pose", np.eye(4).tobytes()[:64], "pose is not 16 finite float64"),  # before: ValueError from reshape
+    ("pose", np.full(16, np.nan).tobytes(), "pose is not 16 finite float64"),
+    ("dist", "[0.1,", "dist is not a JSON list"),  # before: JSONDecodeError
+    ("dist", 7, "dist is not a JSON list"),  # before: TypeError
+    ("fx", "sixty", "intrinsics are not finite numbers"),
+    ("fx", 0.0, "focal lengths > 0"),
+    ("width", -3, "image size"),
+    ("image_jpeg", b"", "image is corrupt"),  # before: cv2.error on an empty buffer
+    ("descriptor", b"\x00\x01\x02", "descriptor is not float32"),  # before: ValueError from frombuffer
+])
+def test_corrupt_keyframe_values(tmp_path, column, value, match):
+    path = tmp_path / "map.db"
+    _write_map(path, n=3)
+    db = sqlite3.connect(path)
+    db.execute(f"UPDATE keyframes SET {column}=? WHERE id=1", (value,))
+    db.commit()
+    db.close()
+    before = _digest(path)
+    with MapReader(path) as r:
+        r.keyframe(0)  # the other keyframes still read
+        with pytest.raises(DmVoError, match=match) as e:
+            r.keyframe(1)
+        assert "\n" not in str(e.value) and "rebuild" in str(e.value)
+        if column == "pose":
+            with pytest.raises(DmVoError, match="pose"):
+                r.poses()
+    assert _digest(path) == before
+
+
+def test_descriptors_of_different_lengths(tmp_path):
+    path = tmp_path / "map.db"
+    _write_map(path, n=3)
+    db = sqlite3.connect(path)
+    db.execute("UPDATE keyframes SET descriptor=? WHERE id=2", (np.ones(8, np.float32).tobytes(),))
+    db.commit()
+    db.close()
+    with MapReader(path) as r, pytest.raises(DmVoError, match="common length"):
+        r.descriptors()  # before: ValueError from np.stack
+
+
+def test_invalid_utf8_text_and_bad_points(tmp_path):
+    path = tmp_path / "map.db"
+    _write_map(path, n=2)
+    db = sqlite3.connect(path)
+    db.execute("UPDATE meta SET value=CAST(x'80ff' AS TEXT) WHERE key='matcher'")
+    db.commit()
+    db.close()
+    with pytest.raises(DmVoError, match="not a dm-vo map"):
+        MapReader(path)  # before: UnicodeDecodeError from the sqlite3 module
+    _write_map(path, n=2)
+    db = sqlite3.connect(path)
+    db.execute("INSERT INTO keyframe_points VALUES (1, 'u', 2.0, 3.0)")
+    db.commit()
+    db.close()
+    with MapReader(path) as r, pytest.raises(DmVoError, match="sparse point"):
+        r.points(1)  # before: ValueError from np.asarray

@@ -103,3 +103,12 @@ def test_xfeat_matches_follow_the_homography(pair):
     assert len(res) > 50
     assert np.all(res.confidence > 0) and np.all(res.confidence <= 1)
     assert _inlier_ratio(res) > 0.8
+
+
+def test_unknown_or_bad_options_are_one_line_errors_naming_the_valid_ones():
+    with pytest.raises(DmVoError, match="unknown option\\(s\\) n_feature .*valid: n_features, ratio, mutual"):
+        create_matcher("sift", n_feature=500)
+    with pytest.raises(DmVoError, match="valid: n_features"):
+        create_matcher("orb", ratio=0.8)
+    with pytest.raises(DmVoError, match="bad option value"):
+        create_matcher("sift", n_features="many")

@@ -134,3 +134,10 @@ def test_tum_table():
     assert tum_camera_for_path("/data/tum_fr2_desk").dist[0] == 0.2312
     assert tum_camera_for_path("/data/tum_fr3_office").dist is None
     assert tum_camera_for_path("/data/my_frames") is None
+
+
+@pytest.mark.parametrize("enc, w, h", [("uyvy", 1, 1), ("yuyv", 3, 2)])
+def test_odd_width_yuv422_is_one_line_error(enc, w, h):
+    # Found by tests/test_fuzz_sources_image_decode.py: cv2.error (4:2:2 needs an even width) escaped.
+    with pytest.raises(DmVoError, match=f"cannot convert {w}x{h} {enc} pixels"):
+        decode_raw_image(bytes(2 * w * h), w, h, enc)

@@ -300,3 +300,32 @@ def test_folder_with_images_subdir_depth_and_side_files(tmp_path):
         open_source(out)
     assert "count mismatch" in one_line(e) and "000001.png" in str(e.value)
     assert all(f.depth is None for f in open_source(out, use_depth=False))
+
+
+# ---------------------------------------------------------------- found by fuzzing (tests/test_fuzz_sources_files.py)
+def test_tum_binary_or_nonfinite_lists(tmp_path):
+    root, _ = make_tum(tmp_path / "fr1_bin", n=3)
+    good = (root / "rgb.txt").read_text()
+    (root / "rgb.txt").write_bytes(b"\x80\x81 not text")  # before: UnicodeDecodeError
+    with pytest.raises(DmVoError) as e:
+        open_source(root)
+    assert "not a text file" in one_line(e)
+    (root / "rgb.txt").write_text(good.replace("1311868169.100000 rgb", "nan rgb"))  # before: NaN time accepted
+    with pytest.raises(DmVoError) as e:
+        open_source(root)
+    assert "rgb.txt:3: timestamp 'nan' is not finite" in one_line(e)
+
+
+def test_folder_binary_or_nonfinite_timestamps(tmp_path):
+    d = make_folder(tmp_path / "f", n=3)
+    (d / "intrinsics.txt").write_text("50 50 31.5 23.5\n")
+    (d / "timestamps.txt").write_bytes(b"\xff\xfe0\x001\x00")  # UTF-16: before, UnicodeDecodeError
+    with pytest.raises(DmVoError) as e:
+        open_source(d)
+    assert "not a text file" in one_line(e)
+    (d / "timestamps.txt").write_text("0.0\ninf\n0.2\n")
+    with pytest.raises(DmVoError) as e:
+        open_source(d)
+    assert "timestamps.txt:2: timestamp 'inf' is not finite" in one_line(e)
+    (d / "timestamps.txt").write_text("0.0\n,\n0.1\n0.2\n")  # a line of separators only: before, IndexError
+    assert [f.timestamp for f in open_source(d)] == [0.0, 0.1, 0.2]

@@ -480,3 +480,136 @@ def test_real_ros2_mcap_t265(shared_data):
     frames = list(open_source(d, intrinsics="285,285,424,400"))
     assert len(frames) == 3 and frames[0].image.shape == (800, 848) and frames[0].image.dtype == np.uint8
     assert all(b.timestamp > a.timestamp for a, b in zip(frames, frames[1:]))
+
+
+# ---------------------------------------------------------------- found by fuzzing (tests/test_fuzz_sources_mcap.py)
+def _chunks(path) -> list[tuple[int, int]]:
+    """(offset, length) of the Chunk records of an MCAP file, from its index."""
+    from mcap.reader import SeekingReader
+
+    with open(path, "rb") as f:
+        return [(c.chunk_start_offset, c.chunk_length) for c in SeekingReader(f).get_summary().chunk_indexes]
+
+
+def _write_small_chunks(path, compression: str, n: int = 8):
+    import mcap_protobuf.writer as pw
+    from mcap.writer import CompressionType, Writer
+
+    orig = pw.McapWriter
+    comp = {"none": CompressionType.NONE, "zstd": CompressionType.ZSTD}[compression]
+    pw.McapWriter = lambda out, **kw: Writer(out, **{**kw, "chunk_size": 2048, "compression": comp})
+    try:
+        return write_foxglove(path, n=n)
+    finally:
+        pw.McapWriter = orig
+
+
+def _zero_chunk_records(path, k: int) -> None:
+    """Overwrite the records of chunk ``k`` with zeros (its framing stays intact)."""
+    import struct
+
+    data = bytearray(path.read_bytes())
+    off, length = _chunks(path)[k]
+    name_len_at = off + 9 + 28
+    start = name_len_at + 4 + struct.unpack_from("<I", data, name_len_at)[0] + 8
+    data[start:off + length] = bytes(off + length - start)
+    path.write_bytes(bytes(data))
+
+
+def test_mcap_in_one_chunk_cut_short_says_truncated(tmp_path):
+    # The default writer puts a small log in one chunk: any cut used to say "no image topics".
+    p = write_foxglove(tmp_path / "one.mcap", n=5)
+    data = p.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 10])
+    with pytest.raises(DmVoError) as e:
+        open_source(cut)
+    msg = one_line(e)
+    assert "truncated or damaged" in msg and "no image topics" not in msg
+    assert f"0 message(s) readable in the first 8 of {len(data) // 10:,} bytes" in msg and "no image messages" in msg
+
+
+@pytest.mark.parametrize("compression", ["none", "zstd"])
+def test_damaged_chunk_costs_only_its_own_frames(tmp_path, compression, caplog):
+    # Before: reading stopped at the damaged chunk (every later frame lost); an uncompressed chunk of zeros was
+    # even dropped silently (CRCs were not checked).
+    p = _write_small_chunks(tmp_path / "c.mcap", compression)
+    intact = {f.timestamp for f in open_source(p)}
+    _zero_chunk_records(p, len(_chunks(p)) // 2)
+    with caplog.at_level(logging.WARNING, logger="dm_vo.sources"):
+        src = open_source(p)
+        frames = list(src)
+    got = {f.timestamp for f in frames}
+    assert got < intact and len(intact) - len(got) <= 1  # a 2 KiB chunk holds at most one 64x48 PNG
+    assert max(got) == max(intact)  # frames after the damage are read
+    for f in frames:
+        np.testing.assert_array_equal(f.image, textured(int(round((f.timestamp - 1000.0) / 0.1))))
+    assert src.stats.skipped_damaged == 1 and any("corrupt" in r.message for r in caplog.records)
+    with pytest.raises(DmVoError) as e:
+        list(open_source(p, on_truncated="error"))
+    assert "corrupt" in one_line(e)
+
+
+def _foxglove_descriptor(module) -> bytes:
+    from google.protobuf import descriptor_pb2
+
+    fds, seen = descriptor_pb2.FileDescriptorSet(), set()
+
+    def add(fd):
+        if fd.name not in seen:
+            seen.add(fd.name)
+            for dep in fd.dependencies:
+                add(dep)
+            fds.file.add().ParseFromString(fd.serialized_pb)
+
+    add(module.DESCRIPTOR)
+    return fds.SerializeToString()
+
+
+def _write_raw(path, channels) -> None:
+    """An MCAP written with the plain mcap writer: (topic, schema name, schema data, payloads) per channel."""
+    from mcap.writer import Writer
+
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        for topic, name, schema, payloads in channels:
+            cid = w.register_channel(topic, "protobuf", w.register_schema(name, "protobuf", schema))
+            for i, data in enumerate(payloads):
+                w.add_message(cid, log_time=1000 + i, data=data, publish_time=1000 + i)
+        w.finish()
+
+
+def test_corrupt_schema_record_is_one_line_error(tmp_path):
+    # Before: the protobuf decoder factory's DecodeError / TypeError escaped as a traceback.
+    p = tmp_path / "s.mcap"
+    _write_raw(p, [("/camera/image/compressed", "foxglove.CompressedImage", b"\x0a\xff\x01garbage", [b"\x01\x02"])])
+    with pytest.raises(DmVoError) as e:
+        list(open_source(p, intrinsics="50,50,31.5,23.5"))
+    assert "unusable schema 'foxglove.CompressedImage'" in one_line(e)
+
+
+def test_schema_that_does_not_fit_its_messages(tmp_path):
+    # A RawImage schema whose "width" field is renamed (one flipped byte): before, AttributeError from msg.width.
+    import foxglove_schemas_protobuf.RawImage_pb2 as ri
+    from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+
+    schema = _foxglove_descriptor(ri).replace(b"\x05width", b"\x05vidth")
+    msg = RawImage(width=W, height=H, encoding="mono8", step=W, data=bytes(W * H)).SerializeToString()
+    p = tmp_path / "f.mcap"
+    _write_raw(p, [("/camera/image", "foxglove.RawImage", schema, [msg, msg])])
+    with pytest.raises(DmVoError) as e:
+        list(open_source(p, intrinsics="50,50,31.5,23.5"))
+    assert "lacks the fields of an image" in one_line(e)
+    with pytest.raises(DmVoError) as e:  # skipping every frame leaves none
+        list(open_source(p, intrinsics="50,50,31.5,23.5", on_bad_frame="skip"))
+    assert "no usable frames" in one_line(e)
+
+
+def test_control_characters_in_topic_and_schema_names(tmp_path):
+    # Before: a newline in a topic / schema name split the error message over two lines.
+    p = tmp_path / "n.mcap"
+    _write_raw(p, [("/a\nb", "x\ny", b"", [b""])])
+    with pytest.raises(DmVoError) as e:
+        open_source(p)
+    assert "/a\\nb (x\\ny)" in one_line(e)

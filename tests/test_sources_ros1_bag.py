@@ -156,3 +156,77 @@ def test_real_t265_bag_matches_its_mcap_conversion(shared_data):
     for fa, fb in zip(a, b):
         assert fa.timestamp == fb.timestamp
         np.testing.assert_array_equal(fa.image, fb.image)
+
+
+# ---------------------------------------------------------------- found by fuzzing (tests/test_fuzz_sources_ros1_bag.py)
+def _records(data: bytes) -> list[tuple[int, int, int]]:
+    """(offset, op, total length) of the top-level records of a bag written by write_bag."""
+    out, pos = [], 13
+    while pos + 8 <= len(data):
+        hlen = struct.unpack_from("<i", data, pos)[0]
+        header = data[pos + 4:pos + 4 + hlen]
+        dlen = struct.unpack_from("<i", data, pos + 4 + hlen)[0]
+        op = header[header.index(b"op=") + 3]
+        out.append((pos, op, 8 + hlen + dlen))
+        pos += 8 + hlen + dlen
+    return out
+
+
+def test_bag_cut_at_a_record_boundary_warns(tmp_path):
+    # Before: a bag cut exactly between two chunks read as complete (3 of 8 frames, no warning).
+    p = write_bag(tmp_path / "full.bag", n=8, msgs_per_chunk=1)
+    data = p.read_bytes()
+    off, _, length = [r for r in _records(data) if r[1] == 0x05][2]
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(data[:off + length])
+    src = open_source(cut)
+    assert len(list(src)) == 3 and "before its index" in src.stats.truncated
+
+
+def test_bag_with_cut_index_scans_its_chunks(tmp_path):
+    # Before: an index cut between its connection records lost /cam/camera_info: "no camera calibration".
+    p = write_bag(tmp_path / "full.bag", n=4)
+    data = p.read_bytes()
+    conns = [r for r in _records(data) if r[1] == 0x07]
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(data[:conns[0][0] + conns[0][2]])  # the first connection record of the index only
+    frames = list(open_source(cut))
+    assert len(frames) == 4
+    np.testing.assert_array_equal(frames[-1].image, image(3))
+
+
+def test_bag_cut_short_says_truncated(tmp_path):
+    # Before: "no image topics" for a bag cut inside its first chunk (or after the magic line).
+    p = write_bag(tmp_path / "full.bag", n=4)
+    data = p.read_bytes()
+    for n in (13, 6000):
+        cut = tmp_path / "cut.bag"
+        cut.write_bytes(data[:n])
+        with pytest.raises(DmVoError) as e:
+            open_source(cut)
+        msg = str(e.value)
+        assert "truncated or damaged" in msg and "no image topics" not in msg and "\n" not in msg
+
+
+def test_bag_corrupt_connection_record_in_index(tmp_path):
+    # Before: ValueError ("bad header field length") from the index reader.
+    p = write_bag(tmp_path / "a.bag", n=4)
+    data = bytearray(p.read_bytes())
+    off, _, _ = [r for r in _records(bytes(data)) if r[1] == 0x07][-1]
+    hlen = struct.unpack_from("<i", data, off)[0]
+    struct.pack_into("<i", data, off + 4 + hlen + 4, 999)  # first field length inside the connection's data
+    p.write_bytes(bytes(data))
+    assert len(list(open_source(p))) == 4  # the chunks carry the connections too
+
+
+def test_bag_damaged_chunk_costs_only_its_own_frames(tmp_path):
+    # Before: the first undecompressable chunk ended the bag.
+    p = write_bag(tmp_path / "a.bag", n=6, compression="bz2", msgs_per_chunk=1)
+    data = bytearray(p.read_bytes())
+    off, _, length = [r for r in _records(bytes(data)) if r[1] == 0x05][2]
+    data[off + length - 20:off + length] = bytes(20)
+    p.write_bytes(bytes(data))
+    src = open_source(p)
+    frames = list(src)
+    assert [int(round((f.timestamp - 100) * 10)) for f in frames] == [0, 1, 3, 4, 5]
+    assert src.stats.skipped_damaged == 1

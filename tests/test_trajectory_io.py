@@ -89,3 +89,39 @@ def test_bad_files_raise_one_line_errors(tmp_path):
         read_tum(n)
     with pytest.raises(DmVoError, match="unknown trajectory format"):
         read_trajectory(n, fmt="bag")
+
+
+# ---------------------------------------------------------------- found by fuzzing (tests/test_fuzz_trajectory_io.py)
+@pytest.mark.parametrize("reader", [read_trajectory, read_tum, read_kitti, read_euroc_csv, detect_format])
+def test_binary_file_is_one_line_error(tmp_path, reader):
+    p = tmp_path / "t.txt"
+    p.write_bytes(b"\x80\x00\xff binary")  # before: UnicodeDecodeError
+    with pytest.raises(DmVoError, match="not a text file"):
+        reader(p)
+
+
+@pytest.mark.parametrize("line, reader, match", [
+    ("0 0 0 0 0 0 0 0", read_tum, "quaternion is zero"),  # before: NaN rotation, silently
+    ("0 1 2 3 nan 0 0 1", read_tum, "non-finite"),
+    ("inf 1 2 3 0 0 0 1", read_tum, "non-finite"),
+    ("1 0 0 0 0 1 0 0 0 0 1 1e309", read_kitti, "non-finite"),
+    ("2 0 0 0 0 2 0 0 0 0 2 0", read_kitti, "not a rotation"),  # before: a scaled matrix taken as a pose
+    ("1 0 0 0 0 1 0 0 0 0 -1 0", read_kitti, "not a rotation"),  # a mirror
+    ("0,1,2,3,0,0,0,0", read_euroc_csv, "quaternion is zero"),
+])
+def test_invalid_pose_lines(tmp_path, line, reader, match):
+    p = tmp_path / "t.txt"
+    p.write_text(line + "\n")
+    with pytest.raises(DmVoError, match=match) as e:
+        reader(p)
+    assert ":1:" in str(e.value) and "\n" not in str(e.value)
+
+
+def test_unnormalised_quaternion_and_rounded_kitti_rotation_are_accepted(tmp_path):
+    p = tmp_path / "t.txt"
+    p.write_text("0 1 2 3 0 0 1e300 1e300\n")  # huge but valid: normalised without overflow
+    np.testing.assert_allclose(read_tum(p).poses[0, :3, :3], quat_to_rot(np.array([0, 0, 1, 1.0])), atol=1e-12)
+    p.write_text("1.0000001 0 0 0 0 0.9999999 0 0 0 0 1 0\n")  # rounding of a written file
+    R = read_kitti(p).poses[0, :3, :3]
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(R, np.eye(3), atol=1e-6)

@@ -103,6 +103,8 @@ def umeyama(x: np.ndarray, y: np.ndarray, with_scale: bool = False) -> tuple[np.
     y = np.asarray(y, dtype=np.float64)
     if x.shape != y.shape or x.ndim != 2 or x.shape[0] < 2:
         raise DmVoError("alignment: need at least 2 matching positions of the same shape; check the association")
+    if not (np.isfinite(x).all() and np.isfinite(y).all()):
+        raise DmVoError("alignment: positions hold NaN or inf; drop those poses (evaluate_ape/rpe do) and retry")
     n, m = x.shape
     mx, my = x.mean(axis=0), y.mean(axis=0)
     xc, yc = x - mx, y - my
@@ -261,25 +263,45 @@ def rpe_errors(ref: Trajectory, est: Trajectory, pairs: list[tuple[int, int]], r
     return _relation_errors(_inv(Q) @ P, relation)
 
 
+def _finite(traj: Trajectory) -> np.ndarray:
+    """Mask of the poses whose stamp and matrix are all finite (a NaN pose is a gap, e.g. a lost frame)."""
+    return np.isfinite(traj.timestamps) & np.isfinite(traj.poses.reshape(len(traj), -1)).all(axis=1)
+
+
+def drop_nonfinite(ref: Trajectory, est: Trajectory, sync: bool) -> tuple[Trajectory, Trajectory, dict]:
+    """Both trajectories without poses holding NaN/inf (paired when not synced), and how many were dropped."""
+    fr, fe = _finite(ref), _finite(est)
+    dropped = {"ref": int((~fr).sum()), "est": int((~fe).sum())}
+    if not sync and len(ref) == len(est):
+        fr = fe = fr & fe
+    ref = Trajectory(ref.timestamps[fr], ref.poses[fr])
+    est = Trajectory(est.timestamps[fe], est.poses[fe])
+    if len(ref) == 0 or len(est) == 0:
+        which = "reference" if len(ref) == 0 else "estimated"
+        raise DmVoError(f"trajectory: every {which} pose holds NaN or inf; check the file")
+    return ref, est, dropped
+
+
 def _prepare(ref: Trajectory, est: Trajectory, sync: bool, max_diff: float, offset: float,
-             align_mode: str, n_align: int) -> tuple[Trajectory, Trajectory, np.ndarray, float]:
-    if sync:
-        ref, est = associate(ref, est, max_diff, offset)
-    elif len(ref) != len(est):
+             align_mode: str, n_align: int) -> tuple[Trajectory, Trajectory, np.ndarray, float, dict]:
+    if not sync and len(ref) != len(est):
         raise DmVoError(f"trajectory: {len(ref)} reference vs {len(est)} estimated poses and no timestamps to "
                         "associate them (KITTI); pass files of equal length")
+    ref, est, dropped = drop_nonfinite(ref, est, sync)
+    if sync:
+        ref, est = associate(ref, est, max_diff, offset)
     est, T, s = align(est, ref, align_mode, n_align)
-    return ref, est, T, s
+    return ref, est, T, s, dropped
 
 
 def evaluate_ape(ref: Trajectory, est: Trajectory, align_mode: str = "se3", relation: str = "trans",
                  sync: bool = True, max_diff: float = 0.01, offset: float = 0.0, n_align: int = -1) -> ErrorResult:
     """Associate, align and compute APE (ATE) with statistics."""
-    ref_a, est_a, T, s = _prepare(ref, est, sync, max_diff, offset, align_mode, n_align)
+    ref_a, est_a, T, s, dropped = _prepare(ref, est, sync, max_diff, offset, align_mode, n_align)
     e = ape_errors(ref_a, est_a, relation)
     return ErrorResult(e, statistics(e), ref_a.timestamps, ref_a, est_a, T, s,
                        {"metric": "ape", "align": align_mode, "relation": relation, "pairs": len(e),
-                        "max_diff": max_diff, "offset": offset, "synced": sync})
+                        "max_diff": max_diff, "offset": offset, "synced": sync, "dropped_nonfinite": dropped})
 
 
 def evaluate_rpe(ref: Trajectory, est: Trajectory, delta: float = 1, delta_unit: str = "frames",
@@ -287,11 +309,12 @@ def evaluate_rpe(ref: Trajectory, est: Trajectory, delta: float = 1, delta_unit:
                  max_diff: float = 0.01, offset: float = 0.0, rel_tol: float = 0.1,
                  n_align: int = -1) -> ErrorResult:
     """Associate, optionally align, and compute RPE over pairs chosen on the estimate."""
-    ref_a, est_a, T, s = _prepare(ref, est, sync, max_diff, offset, align_mode, n_align)
+    ref_a, est_a, T, s, dropped = _prepare(ref, est, sync, max_diff, offset, align_mode, n_align)
     pairs = rpe_pairs(est_a.poses, delta, delta_unit, all_pairs, rel_tol)
     e = rpe_errors(ref_a, est_a, pairs, relation)
     stamps = ref_a.timestamps[[j for _, j in pairs]]
     return ErrorResult(e, statistics(e), stamps, ref_a, est_a, T, s,
                        {"metric": "rpe", "align": align_mode, "relation": relation, "delta": delta,
                         "delta_unit": delta_unit, "all_pairs": all_pairs, "pairs": len(e),
-                        "max_diff": max_diff, "offset": offset, "synced": sync}, pairs)
+                        "max_diff": max_diff, "offset": offset, "synced": sync, "dropped_nonfinite": dropped},
+                       pairs)

@@ -7,10 +7,12 @@ Returned poses map point coordinates into the camera: ``x_cam = R @ X + t``.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import cv2
 import numpy as np
 
+from dm_vo.config_merge import NON_NEGATIVE, POSITIVE, Range, at_least
 from dm_vo.types import Intrinsics
 
 
@@ -22,6 +24,11 @@ class PnPConfig:
     min_inliers: int = 12
     refine: bool = True
     ransac_max_points: int = 0  # RANSAC on at most this many evenly spaced points (0: all); inliers and LM use all
+
+    RANGES: ClassVar[dict] = {  # checked by dm_vo.config_merge.merge_config
+        "reproj_px": POSITIVE, "iterations": at_least(1), "confidence": Range(0, 1, lo_open=True),
+        "min_inliers": at_least(4), "ransac_max_points": NON_NEGATIVE,
+    }
 
 
 @dataclass

@@ -14,10 +14,12 @@ a homography-dominated scene with real parallax gives ``model="planar"``.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import cv2
 import numpy as np
 
+from dm_vo.config_merge import NON_NEGATIVE, POSITIVE, Range, at_least, one_of
 from dm_vo.types import Intrinsics
 
 _METHODS = {"prosac": cv2.USAC_PROSAC, "magsac": cv2.USAC_MAGSAC, "ransac": cv2.RANSAC}
@@ -40,6 +42,13 @@ class TwoViewConfig:
     rotation_parallax_deg: float = 0.1  # median compensated parallax below this: treat as pure rotation
     gric_sigma_px: float = 0.7  # noise level assumed by GRIC model selection
     min_spread_px: float = 8.0  # matches spread less than this across their minor axis are degenerate
+
+    RANGES: ClassVar[dict] = {  # checked by dm_vo.config_merge.merge_config
+        "method": one_of(*_METHODS), "threshold_px": POSITIVE, "confidence": Range(0, 1, lo_open=True),
+        "max_iters": at_least(1), "min_matches": at_least(5), "min_inliers": at_least(5),
+        "refine_iters": NON_NEGATIVE, "refine_max_points": at_least(1), "huber_px": POSITIVE,
+        "rotation_parallax_deg": NON_NEGATIVE, "gric_sigma_px": POSITIVE, "min_spread_px": NON_NEGATIVE,
+    }
 
 
 @dataclass

@@ -8,6 +8,7 @@ rosbag2 / MCAP directory if it holds exactly one ``*.mcap``, ScanNet if it has `
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -25,7 +26,7 @@ def detect_format(path: str | Path) -> str:
     from dm_vo.sources.scannet import is_scannet_dir
     from dm_vo.sources.tum import is_tum_dir
 
-    p = Path(path).expanduser()
+    p = Path(os.path.expanduser(path))  # Path.expanduser raises for '~nosuchuser'
     if not p.exists():
         raise DmVoError(f"{p}: no such file or directory; check the path")
     if p.is_file():
@@ -73,7 +74,7 @@ def open_source(
     base = config if isinstance(config, SourceConfig) else SourceConfig().merged(config)
     cfg = base.merged({"topic": topic, "depth_topic": depth_topic, "intrinsics": intrinsics, **options})
     kind = detect_format(path)
-    p = Path(path).expanduser()
+    p = Path(os.path.expanduser(path))  # Path.expanduser raises for '~nosuchuser'
     if kind == "mcap":
         from dm_vo.sources.mcap_source import McapSource
 

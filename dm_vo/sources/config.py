@@ -11,6 +11,7 @@ import re
 from dataclasses import dataclass
 from typing import Any, Mapping
 
+from dm_vo.config_merge import shown_key
 from dm_vo.errors import DmVoError
 from dm_vo.types import Intrinsics
 
@@ -54,10 +55,14 @@ class SourceConfig:
         if not overrides:
             out = dataclasses.replace(self)
         else:
+            if not isinstance(overrides, Mapping):
+                raise DmVoError(f"source options: expected a mapping of options, got {type(overrides).__name__}; "
+                                "fix the sources: section")
             names = {f.name for f in dataclasses.fields(self)}
-            unknown = sorted(set(overrides) - names)
+            unknown = sorted(set(overrides) - names, key=str)
             if unknown:
-                raise DmVoError(f"source options: unknown option(s) {', '.join(unknown)}; known: {', '.join(sorted(names))}")
+                raise DmVoError(f"source options: unknown option(s) {', '.join(map(shown_key, unknown))}; "
+                                f"known: {', '.join(sorted(names))}")
             out = dataclasses.replace(self, **{k: v for k, v in overrides.items() if v is not None})
         out.validate()
         return out
@@ -66,6 +71,7 @@ class SourceConfig:
         def bad(name: str, value: Any, allowed: str) -> DmVoError:
             return DmVoError(f"source options: {name}={value!r} is invalid; use {allowed}")
 
+        self._check_types(bad)
         if self.on_bad_frame not in BAD_FRAME_POLICIES:
             raise bad("on_bad_frame", self.on_bad_frame, " or ".join(BAD_FRAME_POLICIES))
         if self.on_truncated not in TRUNCATED_POLICIES:
@@ -82,6 +88,32 @@ class SourceConfig:
             raise bad("fps", self.fps, "a positive number")
         if self.depth_tolerance_s < 0 or self.gt_tolerance_s < 0:
             raise DmVoError("source options: association tolerances must be >= 0 seconds")
+
+    def _check_types(self, bad) -> None:
+        """Option values of the wrong type (from YAML: lists, mappings, text for numbers) as one-line errors."""
+        for name in ("start", "step"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise bad(name, v, "an integer")
+        if self.max_frames is not None and (isinstance(self.max_frames, bool) or not isinstance(self.max_frames, int)):
+            raise bad("max_frames", self.max_frames, "an integer >= 1 or nothing")
+        for name in ("depth_tolerance_s", "gt_tolerance_s", "fps", "max_lookahead_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or v != v or v in (float("inf"), float("-inf")):
+                raise bad(name, v, "a finite number")
+        for name in ("topic", "depth_topic", "calib_topic", "gt_topic"):
+            if getattr(self, name) is not None and not isinstance(getattr(self, name), str):
+                raise bad(name, getattr(self, name), "a topic name")
+        if not isinstance(self.use_depth, bool):
+            raise bad("use_depth", self.use_depth, "true or false")
+        from dm_vo.sources.intrinsics import CameraSpec  # intrinsics.py does not import this module
+
+        if self.intrinsics is not None and not isinstance(self.intrinsics, (str, Intrinsics, CameraSpec)):
+            raise bad("intrinsics", self.intrinsics, "'fx,fy,cx,cy[,k1,..]' or a file path")
+        for name, allowed in (("on_bad_frame", BAD_FRAME_POLICIES), ("on_truncated", TRUNCATED_POLICIES),
+                              ("on_nonmonotonic", NONMONOTONIC_POLICIES)):
+            if not isinstance(getattr(self, name), str):
+                raise bad(name, getattr(self, name), " or ".join(allowed))
 
     @property
     def depth_disabled(self) -> bool:

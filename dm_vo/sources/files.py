@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 
 from dm_vo.errors import DmVoError
+from dm_vo.frame_checks import check_image_pixels
 from dm_vo.sources.base import FrameSource
 from dm_vo.sources.config import FrameSelector, SourceConfig, natural_key
 from dm_vo.sources.image_decode import to_image_u8
@@ -104,6 +105,7 @@ def check_image_files(paths: Sequence[Path], on_bad: str, where: str) -> tuple[l
             log.warning("%s; skipped", e)
             continue
         if s is not None:
+            check_image_pixels(*s, str(p))  # before anything is decoded
             if size is None:
                 size, first = s, p
             elif s != size:
@@ -113,6 +115,17 @@ def check_image_files(paths: Sequence[Path], on_bad: str, where: str) -> tuple[l
                 )
         keep.append(i)
     return keep, size
+
+
+def parse_time(token: str, where: str) -> float:
+    """A timestamp in seconds; DmVoError for text and for nan / inf (they would break the time ordering)."""
+    try:
+        t = float(token)
+    except ValueError:
+        raise DmVoError(f"{where}: timestamp {token!r} is not a number") from None
+    if not np.isfinite(t):
+        raise DmVoError(f"{where}: timestamp {token!r} is not finite; fix the line")
+    return t
 
 
 def read_image(path: Path, what: str | None = None) -> np.ndarray:

@@ -28,9 +28,11 @@ from dm_vo.sources.files import (
     check_image_files,
     list_images,
     monotonic_keep,
+    parse_time,
     select_entries,
 )
 from dm_vo.sources.intrinsics import INTRINSICS_FILE_NAMES, CameraSpec, load_intrinsics_file, resolve_intrinsics_arg
+from dm_vo.text_files import read_text_lines
 
 _NUMBER = re.compile(r"[0-9]+(\.[0-9]+)?")
 
@@ -56,15 +58,14 @@ def find_intrinsics(folder: Path, cfg: SourceConfig, what: str, side_dirs: list[
 def _read_timestamps(path: Path, images: list[Path]) -> np.ndarray:
     by_name: dict[str, float] = {}
     plain: list[float] = []
-    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+    for lineno, line in enumerate(read_text_lines(path, "timestamps.txt (one time per image)"), 1):
         line = line.split("#", 1)[0].strip()
         if not line:
             continue
         parts = line.replace(",", " ").split()
-        try:
-            t = float(parts[0])
-        except ValueError:
-            raise DmVoError(f"{path}:{lineno}: timestamp {parts[0]!r} is not a number; one time (s) per line") from None
+        if not parts:  # only separators
+            continue
+        t = parse_time(parts[0], f"{path}:{lineno}")
         if len(parts) >= 2:
             by_name[Path(parts[1]).name] = t
         else:

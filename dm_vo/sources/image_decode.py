@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 
 from dm_vo.errors import DmVoError
+from dm_vo.frame_checks import check_image_pixels
 
 
 def _cv(name: str, fallback: str) -> int:
@@ -57,6 +58,7 @@ def raw_to_array(data: bytes, width: int, height: int, encoding: str, step: int 
     width, height = int(width), int(height)
     if width <= 0 or height <= 0:
         raise DmVoError(f"{what}: image size {width}x{height} is empty; the message is corrupt")
+    check_image_pixels(width, height, what)
     item = np.dtype(dtype).itemsize
     row = width * ch * item
     step = int(step) or row
@@ -82,12 +84,12 @@ def raw_to_array(data: bytes, width: int, height: int, encoding: str, step: int 
 
 def to_image_u8(arr: np.ndarray, layout: str, what: str = "image") -> np.ndarray:
     """Array in some layout -> uint8 gray [H,W] or BGR [H,W,3]. 16-bit data is scaled by 1/257 (full range)."""
-    if layout.startswith("bayer_"):
-        out = cv2.cvtColor(arr, _BAYER[layout])
-    elif layout in _TO_BGR:
-        out = cv2.cvtColor(arr, _TO_BGR[layout])
-    else:
-        out = arr
+    code = _BAYER[layout] if layout.startswith("bayer_") else _TO_BGR.get(layout)
+    try:
+        out = arr if code is None else cv2.cvtColor(arr, code)
+    except cv2.error:  # e.g. an odd width for 4:2:2 YUV, a Bayer image too small to demosaic
+        h, w = arr.shape[:2]
+        raise DmVoError(f"{what}: cannot convert {w}x{h} {layout} pixels to colour; the message is corrupt") from None
     if out.dtype == np.uint16:
         out = (out.astype(np.float32) / 257.0 + 0.5).astype(np.uint8)
     elif out.dtype != np.uint8:
@@ -106,9 +108,26 @@ def decode_raw_image(data: bytes, width: int, height: int, encoding: str, step: 
     return to_image_u8(arr, layout, what)
 
 
+def compressed_size(data: bytes) -> tuple[int, int] | None:
+    """(width, height) from a PNG or JPEG header in ``data``; None for other formats or a broken header."""
+    if data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) >= 24 and data[12:16] == b"IHDR":
+        w, h = struct.unpack(">II", data[16:24])
+        return int(w), int(h)
+    if data[:2] == b"\xff\xd8":
+        import io
+
+        from dm_vo.sources.files import _jpeg_size  # files imports this module
+
+        return _jpeg_size(io.BytesIO(data))
+    return None
+
+
 def _imdecode(data: bytes, what: str) -> np.ndarray:
     if len(data) == 0:
         raise DmVoError(f"{what}: empty compressed image; the message is corrupt")
+    size = compressed_size(data)
+    if size is not None:
+        check_image_pixels(*size, what)  # from the header, before decoding
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None or img.size == 0:
         raise DmVoError(f"{what}: cannot decode the compressed image ({len(data)} bytes); the message is corrupt")

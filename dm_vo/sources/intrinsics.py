@@ -7,6 +7,7 @@ unless the two sizes have exactly the same aspect ratio (then it scales them).
 
 from __future__ import annotations
 
+import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -81,6 +82,8 @@ def _dist_or_none(values: list[float], origin: str) -> tuple[float, ...] | None:
         raise DmVoError(
             f"{origin}: {len(values)} distortion coefficients; OpenCV takes 4, 5, 8, 12 or 14 (k1 k2 p1 p2 [k3 ...])"
         )
+    if not np.all(np.isfinite(values)):
+        raise DmVoError(f"{origin}: non-finite distortion coefficient (nan or inf); fix the calibration")
     if not any(values):
         return None
     return tuple(float(v) for v in values)
@@ -99,17 +102,33 @@ def parse_intrinsics_values(text: str, origin: str = "--intrinsics") -> CameraSp
     if len(vals) < 4:
         raise DmVoError(f"{origin}: expected fx,fy,cx,cy[,k1,k2,p1,p2[,k3]], got {len(vals)} value(s)")
     fx, fy, cx, cy = vals[:4]
-    if fx <= 0 or fy <= 0:
-        raise DmVoError(f"{origin}: focal lengths must be positive (fx={fx:g}, fy={fy:g})")
-    return CameraSpec(fx, fy, cx, cy, _dist_or_none(vals[4:], origin), origin=origin)
+    return _checked_spec(fx, fy, cx, cy, _dist_or_none(vals[4:], origin), None, None, origin)
+
+
+def _checked_spec(fx: float, fy: float, cx: float, cy: float, dist: tuple[float, ...] | None, width: object,
+                  height: object, origin: str) -> CameraSpec:
+    """A CameraSpec from parsed values, or DmVoError when they cannot be a camera (zero / negative / non-finite
+    focal length, non-finite principal point, a size that is not a positive integer)."""
+    if not (np.isfinite([fx, fy]).all() and fx > 0 and fy > 0):
+        raise DmVoError(f"{origin}: focal lengths must be positive and finite (fx={fx:g}, fy={fy:g}); fix the calibration")
+    if not np.isfinite([cx, cy]).all():
+        raise DmVoError(f"{origin}: principal point ({cx:g}, {cy:g}) is not finite; fix the calibration")
+    size = []
+    for name, v in (("width", width), ("height", height)):
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v <= 0):
+            raise DmVoError(f"{origin}: image {name} {v!r} is not a positive integer; fix the calibration")
+        size.append(v)
+    return CameraSpec(float(fx), float(fy), float(cx), float(cy), dist, size[0], size[1], origin)
 
 
 def _from_matrix(M: np.ndarray, dist: list[float], origin: str, width=None, height=None) -> CameraSpec:
+    if not np.all(np.isfinite(M)):
+        raise DmVoError(f"{origin}: non-finite value (nan or inf) in the camera matrix; fix the calibration")
     if abs(M[2, 2]) < 1e-12 or abs(M[0, 1]) > 1e-9 * max(1.0, abs(M[0, 0])) or np.any(np.abs(M[2, :2]) > 1e-9):
         raise DmVoError(f"{origin}: not a pinhole camera matrix [[fx 0 cx] [0 fy cy] [0 0 1]]; check the file")
     M = M / M[2, 2]
-    return CameraSpec(float(M[0, 0]), float(M[1, 1]), float(M[0, 2]), float(M[1, 2]), _dist_or_none(dist, origin),
-                      width, height, origin)
+    return _checked_spec(float(M[0, 0]), float(M[1, 1]), float(M[0, 2]), float(M[1, 2]), _dist_or_none(dist, origin),
+                         width, height, origin)
 
 
 def _load_yaml(path: Path) -> CameraSpec:
@@ -169,7 +188,7 @@ def resolve_intrinsics_arg(arg: "str | Intrinsics | CameraSpec | None") -> Camer
     text = str(arg).strip()
     if re.fullmatch(r"[-+0-9.eE,\s]+", text):
         return parse_intrinsics_values(text)
-    p = Path(text).expanduser()
+    p = Path(os.path.expanduser(text))  # unlike Path.expanduser, leaves '~nosuchuser' as it is
     if p.exists():
         return load_intrinsics_file(p)
     raise DmVoError(f"--intrinsics {text!r}: neither 'fx,fy,cx,cy[,k1,k2,p1,p2[,k3]]' nor an existing file")

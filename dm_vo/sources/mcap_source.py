@@ -7,7 +7,9 @@ and the nearest ground-truth pose within ``gt_tolerance_s``, holding at most ``m
 while it waits for later depth / pose messages. Nothing is loaded beyond that window.
 
 A truncated or corrupt log yields every frame that can be read, then warns and stops (``on_truncated="warn"``,
-the default) or raises ``DmVoError`` (``"error"``); a log with no readable frame always raises.
+the default) or raises ``DmVoError`` (``"error"``); a log with no readable frame always raises, saying it is
+truncated or damaged. A damaged chunk of an indexed MCAP (CRC mismatch, undecompressable) is skipped with a
+warning and reading goes on after it. Names and library errors from the file are escaped into one-line messages.
 """
 
 from __future__ import annotations
@@ -45,6 +47,8 @@ POSE = {"foxglove.PoseInFrame", "geometry_msgs/msg/PoseStamped", "geometry_msgs/
 PREFERRED_IMAGE_TOPIC = "/camera/image/compressed"
 PREFERRED_GT_TOPIC = "/camera/pose_gt"
 GT_WORDS = {"gt", "groundtruth", "truth", "mocap", "vicon"}
+# What reading a field of a decoded message raises when the schema does not fit the data (a damaged schema record)
+FIELD_ERRORS = (AttributeError, TypeError, ValueError, OverflowError, IndexError, KeyError)
 
 
 class LogTruncated(Exception):
@@ -128,6 +132,22 @@ def pose_matrix(msg: Any) -> np.ndarray | None:
     return make_pose(quat_to_rot(q), t)
 
 
+def _stamp(item: LogMessage) -> int:
+    try:
+        return stamp_ns(item.msg, item.log_time) if item.msg is not None else item.log_time
+    except FIELD_ERRORS:  # a stamp of the wrong type: the image decode will report the message
+        return item.log_time
+
+
+def _raise_if_damaged(backend: Any, lacks: str) -> None:
+    """A log cut short or corrupt before its index raises this instead of "no such topic": the missing topic is a
+    symptom of the damage. Backends describe the damage in ``damage`` ("" when the listing was whole)."""
+    damage = getattr(backend, "damage", "")
+    if damage:
+        raise DmVoError(f"{backend.path}: the log is truncated or damaged ({damage}) and its readable part has {lacks}; "
+                        f"re-record it or repair it ({getattr(backend, 'repair_tool', 'mcap recover')})")
+
+
 @dataclass
 class _Pending:
     raw_index: int
@@ -143,6 +163,7 @@ class LogStats:
     frames: int = 0
     skipped_bad: int = 0
     skipped_nonmonotonic: int = 0
+    skipped_damaged: int = 0  # damaged parts (MCAP chunks) of the log skipped
     with_depth: int = 0
     with_gt: int = 0
     truncated: str = ""
@@ -166,8 +187,9 @@ class LogFrameSource(FrameSource):
         self.calib_topic = None if self.override else self._pick_calib_topic(chans)
         self.gt_topic = self._pick_gt_topic(chans)
         if self.override is None and self.calib_topic is None:
+            _raise_if_damaged(self.backend, "no camera calibration message; pass --intrinsics fx,fy,cx,cy")
             raise DmVoError(
-                f"{self.path}: no camera calibration (CameraInfo / CameraCalibration) for {self.image_topic}; "
+                f"{self.path}: no camera calibration (CameraInfo / CameraCalibration) for {_shown(self.image_topic)}; "
                 "pass --intrinsics fx,fy,cx,cy[,k1,k2,p1,p2,k3]"
             )
 
@@ -178,7 +200,8 @@ class LogFrameSource(FrameSource):
     def _require(self, topic: str, kinds: tuple[str, ...], what: str, chans: list[LogChannel]) -> str:
         if topic not in self.channels or kind_of(self.channels[topic].schema) not in kinds:
             have = self._topics_of(chans, kinds)
-            found = f"{what} topics here: {', '.join(have)}" if have else f"the log has no {what} topics"
+            found = f"{what} topics here: {', '.join(map(_shown, have))}" if have else f"the log has no {what} topics"
+            _raise_if_damaged(self.backend, f"no {what} topic {topic!r}")
             raise DmVoError(f"{self.path}: {topic!r} is not a {what} topic; {found}")
         return topic
 
@@ -188,7 +211,8 @@ class LogFrameSource(FrameSource):
         images = self._topics_of(chans, ("raw", "compressed"))
         colour = [t for t in images if "depth" not in t.lower()]
         if not colour:
-            listed = ", ".join(f"{c.topic} ({c.schema})" for c in chans) or "none"
+            _raise_if_damaged(self.backend, "no image messages")
+            listed = ", ".join(f"{_shown(c.topic)} ({_shown(c.schema)})" for c in chans) or "none"
             raise DmVoError(
                 f"{self.path}: no image topics (foxglove CompressedImage/RawImage or sensor_msgs Image/CompressedImage); "
                 f"topics in the log: {listed}"
@@ -271,25 +295,15 @@ class LogFrameSource(FrameSource):
                         continue
                     if sel.keep(i):
                         sel.accept()
-                        stamp = stamp_ns(item.msg, item.log_time) if item.msg is not None else item.log_time
+                        stamp = _stamp(item)
                         st.pending.append(_Pending(i, stamp, item, st.calib))
                         st.newest_image = max(st.newest_image, stamp)
+                elif not item.topic:  # the backend skipped a damaged part of the log
+                    self._damaged_part(item.error)
                 elif item.msg is None:
-                    self._warn(f"{self.path}: skipping an undecodable {item.topic} message ({item.error})")
-                elif item.topic == self.depth_topic:
-                    s = stamp_ns(item.msg, item.log_time)
-                    st.depth.append((s, item.msg))
-                    st.last_depth = max(st.last_depth, s)
-                elif item.topic == self.calib_topic:
-                    spec = calibration_spec(item.msg, f"{self.path} {item.topic}")
-                    if spec is not None:
-                        st.calib = spec
-                elif item.topic == self.gt_topic:
-                    s = stamp_ns(item.msg, item.log_time)
-                    T = pose_matrix(item.msg)
-                    if T is not None:
-                        st.gt.append((s, T))
-                        st.last_gt = max(st.last_gt, s)
+                    self._warn(f"{self.path}: skipping an undecodable {_shown(item.topic)} message ({item.error})")
+                else:
+                    self._side_message(item)
                 yield from self._flush(lookahead, final=False)
                 if sel.done and not st.pending:
                     break
@@ -306,10 +320,32 @@ class LogFrameSource(FrameSource):
             if self.stats.frames == 0:
                 raise DmVoError(f"{msg}; no frame could be read, re-record or repair the file")
             if self.cfg.on_truncated == "error":
-                raise DmVoError(f"{msg}; repair it (mcap recover) or set on_truncated=warn to use the readable part")
+                raise DmVoError(f"{msg}; repair it ({self._repair_tool}) or set on_truncated=warn to use the readable part")
             self._warn(msg + "; stopped there")
         elif self.stats.frames == 0:
-            raise DmVoError(f"{self.path}: no usable frames on {self.image_topic}; check the topic and the selection options")
+            raise DmVoError(f"{self.path}: no usable frames on {_shown(self.image_topic)}; check the topic and the selection options")
+
+    def _side_message(self, item: LogMessage) -> None:
+        """Buffer a depth / calibration / ground-truth message; one without the fields its kind needs (a schema
+        that does not fit the data) is skipped with a warning."""
+        st = self._state
+        try:
+            if item.topic == self.depth_topic:
+                s = stamp_ns(item.msg, item.log_time)
+                st.depth.append((s, item.msg))
+                st.last_depth = max(st.last_depth, s)
+            elif item.topic == self.calib_topic:
+                spec = calibration_spec(item.msg, f"{self.path} {_shown(item.topic)}")
+                if spec is not None:
+                    st.calib = spec
+            elif item.topic == self.gt_topic:
+                s = stamp_ns(item.msg, item.log_time)
+                T = pose_matrix(item.msg)
+                if T is not None:
+                    st.gt.append((s, T))
+                    st.last_gt = max(st.last_gt, s)
+        except FIELD_ERRORS as e:
+            self._warn(f"{self.path}: skipping a {_shown(item.topic)} message without the expected fields ({_why(e)})")
 
     # -- pairing -----------------------------------------------------------------------------------------------
     def _ready(self, p: _Pending, lookahead: int) -> bool:
@@ -346,6 +382,17 @@ class LogFrameSource(FrameSource):
         self.stats.skipped_bad += 1
         self._warn(f"{err}; skipped")
 
+    @property
+    def _repair_tool(self) -> str:
+        return getattr(self.backend, "repair_tool", "mcap recover")
+
+    def _damaged_part(self, what: str) -> None:
+        msg = f"{self.path}: the log is corrupt ({what})"
+        if self.cfg.on_truncated == "error":
+            raise DmVoError(f"{msg}; repair it ({self._repair_tool}) or set on_truncated=warn to skip the damaged part")
+        self.stats.skipped_damaged += 1
+        self._warn(f"{msg}; skipped it, its messages are lost")
+
     def _warn(self, msg: str) -> None:
         self.stats.warnings.append(msg)
         log.warning(msg)
@@ -359,7 +406,7 @@ class LogFrameSource(FrameSource):
 
     def _emit(self, p: _Pending) -> Frame | None:
         st = self._state
-        what = f"{self.path} {self.image_topic} message {p.raw_index}"
+        what = f"{self.path} {_shown(self.image_topic)} message {p.raw_index}"
         if p.item.msg is None:
             self._bad(what, f"{what}: cannot decode the message ({p.item.error})")
             return None
@@ -386,8 +433,11 @@ class LogFrameSource(FrameSource):
             return None
         spec = self.override or p.calib or self._first_calib()
         if spec is None:
+            if self.stats.skipped_damaged:
+                raise DmVoError(f"{self.path}: no readable calibration on {_shown(self.calib_topic)} (the log is corrupt, "
+                                f"{self.stats.skipped_damaged} damaged part(s) skipped); pass --intrinsics fx,fy,cx,cy")
             raise DmVoError(
-                f"{self.path}: {self.calib_topic} has no valid calibration (all-zero K); pass --intrinsics fx,fy,cx,cy"
+                f"{self.path}: {_shown(self.calib_topic)} has no valid calibration (all-zero K); pass --intrinsics fx,fy,cx,cy"
             )
         K = self._intrinsics(spec, w, h, what)
         meta: dict = {"source_index": p.raw_index, "topic": self.image_topic, "log_time": p.item.log_time}
@@ -395,7 +445,7 @@ class LogFrameSource(FrameSource):
         if self.depth_topic:
             hit = self._nearest(st.depth, p.stamp, int(self.cfg.depth_tolerance_s * 1e9))
             if hit is not None:
-                dwhat = f"{self.path} {self.depth_topic} at {p.stamp / 1e9:.6f} s"
+                dwhat = f"{self.path} {_shown(self.depth_topic)} at {p.stamp / 1e9:.6f} s"
                 try:
                     depth = self._decode_depth(hit[0], dwhat)
                 except DmVoError as e:
@@ -427,7 +477,10 @@ class LogFrameSource(FrameSource):
             try:
                 for item in self.backend.first_messages(self.calib_topic):
                     if item.msg is not None:
-                        spec = calibration_spec(item.msg, f"{self.path} {self.calib_topic}")
+                        try:
+                            spec = calibration_spec(item.msg, f"{self.path} {_shown(self.calib_topic)}")
+                        except FIELD_ERRORS:
+                            continue
                         if spec is not None:
                             st.first_calib = spec
                             break
@@ -436,17 +489,25 @@ class LogFrameSource(FrameSource):
         return st.first_calib or None
 
     def _decode_colour(self, msg: Any, what: str) -> np.ndarray:
-        if self.image_kind == "compressed":
-            return decode_compressed_image(msg.data, str(_field(msg, "format", default="")), what)
-        return decode_raw_image(msg.data, msg.width, msg.height, msg.encoding, int(_field(msg, "step", default=0)),
-                                bool(_field(msg, "is_bigendian", default=False)), what)
+        return decode_image_message(msg, self.image_kind == "compressed", False, what)
 
     def _decode_depth(self, msg: Any, what: str) -> np.ndarray:
-        if kind_of(self.channels[self.depth_topic].schema) == "compressed":
-            return decode_compressed_depth(msg.data, str(_field(msg, "format", default="")), what)
-        return decode_raw_depth(msg.data, msg.width, msg.height, msg.encoding, int(_field(msg, "step", default=0)),
-                                bool(_field(msg, "is_bigendian", default=False)), what)
+        return decode_image_message(msg, kind_of(self.channels[self.depth_topic].schema) == "compressed", True, what)
 
+
+def decode_image_message(msg: Any, compressed: bool, depth: bool, what: str) -> np.ndarray:
+    """A decoded (Compressed)Image / RawImage message -> colour (uint8) or depth (float32 m) pixels; a message
+    without the fields of its kind (a schema that does not fit the data) is a DmVoError like a corrupt one."""
+    try:
+        if compressed:
+            decode = decode_compressed_depth if depth else decode_compressed_image
+            return decode(msg.data, str(_field(msg, "format", default="")), what)
+        decode = decode_raw_depth if depth else decode_raw_image
+        return decode(msg.data, msg.width, msg.height, msg.encoding, int(_field(msg, "step", default=0)),
+                      bool(_field(msg, "is_bigendian", default=False)), what)
+    except FIELD_ERRORS as e:
+        kind = "a depth image" if depth else "an image"
+        raise DmVoError(f"{what}: the message lacks the fields of {kind} ({_why(e)}); the log is corrupt") from None
 
 @dataclass
 class _IterState:
@@ -471,6 +532,8 @@ class McapBackend:
     short, or written without one) is read front to back in file order, never loaded whole.
     """
 
+    repair_tool = "mcap recover"  # named in the messages about a damaged log
+
     def __init__(self, path: str | Path):
         self.path = str(path)
         p = Path(path)
@@ -481,6 +544,7 @@ class McapBackend:
         if magic != MCAP_MAGIC:
             raise DmVoError(f"{self.path}: not an MCAP file (bad magic bytes); check the file")
         self._decoders: dict[int, Any] = {}
+        self.damage = ""  # set when the log cannot be listed to its end (cut short or corrupt)
         self._factories = _decoder_factories()
         self._summary = self._read_summary()
         self._channels = self._list_channels()
@@ -511,16 +575,21 @@ class McapBackend:
 
         chans: dict[int, LogChannel] = {}
         counts: dict[int, int] = {}
+        readable = len(MCAP_MAGIC)  # bytes up to the end of the last record that gave a message
         with open(self.path, "rb") as f:
-            reader = NonSeekingReader(f)
+            reader = NonSeekingReader(f, validate_crcs=True)
             it = reader.iter_messages(log_time_order=False)
             try:
                 for schema, channel, _ in it:
                     if channel.id not in chans:
                         chans[channel.id] = LogChannel(channel.topic, schema.name if schema else "")
                     counts[channel.id] = counts.get(channel.id, 0) + 1
+                    readable = f.tell()
             except Exception as e:  # noqa: BLE001 - truncated: keep what was listed
                 log.debug("%s: listing stopped early (%s)", self.path, e)
+                size = Path(self.path).stat().st_size
+                self.damage = (f"{sum(counts.values())} message(s) readable in the first {readable:,} of {size:,} bytes; "
+                               f"{_why(e)[:120]}")
                 return list(chans.values())  # counts unknown for a cut file
         for cid, c in chans.items():
             c.count = counts.get(cid, 0)
@@ -529,44 +598,129 @@ class McapBackend:
     def channels(self) -> list[LogChannel]:
         return list(self._channels)
 
+    def _decoder_for(self, schema, channel) -> Any:
+        """A decoder callable for the channel, or a string saying why there is none (unknown encoding, or a
+        schema too damaged to build one from)."""
+        for fac in self._factories:
+            try:
+                dec = fac.decoder_for(channel.message_encoding, schema)
+            except Exception as e:  # noqa: BLE001 - a corrupt schema record makes its channel undecodable, no more
+                name = schema.name if schema is not None else ""
+                return _shown(f"unusable schema {name!r} ({e.__class__.__name__}: {e})")[:200]
+            if dec is not None:
+                return dec
+        return f"no decoder for encoding {channel.message_encoding!r}"
+
     def _decode(self, schema, channel, message) -> LogMessage:
         dec = self._decoders.get(channel.id)
         if dec is None:
-            for fac in self._factories:
-                dec = fac.decoder_for(channel.message_encoding, schema)
-                if dec is not None:
-                    break
-            if dec is None:
-                return LogMessage(channel.topic, message.log_time, None,
-                                  f"no decoder for encoding {channel.message_encoding!r}")
-            self._decoders[channel.id] = dec
+            dec = self._decoders[channel.id] = self._decoder_for(schema, channel)
+        if isinstance(dec, str):  # why no decoder could be built, kept so it is tried once per channel
+            return LogMessage(channel.topic, message.log_time, None, dec)
         try:
             return LogMessage(channel.topic, message.log_time, dec(message.data))
         except Exception as e:  # noqa: BLE001 - a corrupt payload is reported per message, not as a crash
-            return LogMessage(channel.topic, message.log_time, None, f"{e.__class__.__name__}: {e}"[:200])
+            return LogMessage(channel.topic, message.log_time, None, _why(e))
 
     def messages(self, topics: list[str]) -> Iterator[LogMessage]:
-        """Decoded messages on ``topics``; raises LogTruncated where the file stops being readable."""
-        from mcap.reader import NonSeekingReader, SeekingReader
+        """Decoded messages on ``topics``; raises LogTruncated where the file stops being readable. Through the
+        index, a damaged chunk is skipped instead: it comes as a LogMessage with an empty topic saying why."""
+        from mcap.reader import NonSeekingReader
 
+        if self._summary is not None:
+            yield from self._indexed_messages(topics)
+            return
         with open(self.path, "rb") as f:
-            if self._summary is not None:
-                reader = SeekingReader(f)
-                reader._summary = self._summary  # reuse the summary already read (avoids a second footer read)
-                it = reader.iter_messages(topics=topics, log_time_order=True)
-            else:
-                it = NonSeekingReader(f).iter_messages(topics=topics, log_time_order=False)
+            it = NonSeekingReader(f, validate_crcs=True).iter_messages(topics=topics, log_time_order=False)
             while True:
                 try:
                     schema, channel, message = next(it)
                 except StopIteration:
                     return
                 except Exception as e:  # noqa: BLE001 - the reader failing mid-file = truncated / corrupt log
-                    raise LogTruncated(f"{e.__class__.__name__}: {e}"[:200] or e.__class__.__name__) from None
+                    raise LogTruncated(_why(e)) from None
                 yield self._decode(schema, channel, message)
+
+    def _indexed_messages(self, topics: list[str]) -> Iterator[LogMessage]:
+        """Log-time ordered messages through the chunk index (mcap's SeekingReader). When a chunk cannot be read
+        (corrupt, CRC mismatch) it is reported, left out of the index and reading resumes at the last log time."""
+        import copy
+
+        from mcap.reader import SeekingReader
+
+        damaged: set[int] = set()
+        resume_at, done_at_resume = None, 0  # log time of the last message yielded, and how many had that time
+        with open(self.path, "rb") as raw:
+            f = _SeekLog(raw)
+            while True:
+                summary = copy.copy(self._summary)
+                summary.chunk_indexes = [c for c in self._summary.chunk_indexes if c.chunk_start_offset not in damaged]
+                repeat = done_at_resume  # messages at resume_at already yielded before this restart
+                try:
+                    f.seek(0)
+                    reader = SeekingReader(f, validate_crcs=True)
+                    reader._summary = summary  # reuse the summary already read (avoids a second footer read)
+                    for schema, channel, message in reader.iter_messages(topics=topics, log_time_order=True,
+                                                                         **_from_time(resume_at)):
+                        if repeat and message.log_time == resume_at:
+                            repeat -= 1
+                            continue
+                        if message.log_time == resume_at:
+                            done_at_resume += 1
+                        else:
+                            resume_at, done_at_resume = message.log_time, 1
+                        yield self._decode(schema, channel, message)
+                    return
+                except Exception as e:  # noqa: BLE001 - a chunk that cannot be read is skipped, not a crash
+                    bad = (f.last_seek or 0) - 9  # SeekingReader seeks past a chunk's opcode and length to read it
+                    if bad not in {c.chunk_start_offset for c in summary.chunk_indexes}:
+                        raise LogTruncated(_why(e)) from None
+                    damaged.add(bad)
+                    yield LogMessage("", resume_at or 0, None, f"damaged chunk at byte {bad:,} ({_why(e)})")
 
     def first_messages(self, topic: str) -> Iterator[LogMessage]:
         return self.messages([topic])
+
+
+class _SeekLog:
+    """A file that remembers where it was last seeked to: where an indexed read of a chunk started."""
+
+    def __init__(self, f: Any):
+        self._f, self.last_seek = f, None
+
+    def seek(self, pos: int, whence: int = 0) -> int:
+        if whence == 0:
+            self.last_seek = pos
+        return self._f.seek(pos, whence)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._f, name)
+
+
+def _from_time(t: int | None) -> dict:
+    """iter_messages keyword for "log time >= t" (``starting_at`` since mcap 1.2, ``start_time`` before)."""
+    import inspect
+
+    from mcap.reader import SeekingReader
+
+    if t is None:
+        return {}
+    return {"starting_at" if "starting_at" in inspect.signature(SeekingReader.iter_messages).parameters
+            else "start_time": t}
+
+
+def _why(e: Exception) -> str:
+    """An mcap reader exception as a short reason."""
+    if e.__class__.__name__ == "EndOfFile":
+        return "the file ends inside a record"
+    text = _shown(str(e))
+    return f"{e.__class__.__name__}: {text}"[:200] if text else e.__class__.__name__
+
+
+def _shown(text: str) -> str:
+    """``text`` from a file (a topic, a schema name, a library's error) made safe for a one-line message:
+    control characters such as newlines are escaped."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(text))
 
 
 def _decoder_factories() -> list:

@@ -4,7 +4,9 @@ installation and no extra dependency are needed.
 
 The file is read front to back one chunk at a time (chunks are bz2 / lz4 / uncompressed, typically < 1 MB).
 The index section at the end (connections and per-chunk message counts) gives the topic list and counts
-cheaply; a bag without a readable index (cut short) is scanned instead and yields what it can.
+cheaply; a bag without a readable or complete index (cut short) is scanned instead and yields what it can, and a
+bag that ends before the index its header promises counts as truncated. A chunk that cannot be decompressed or
+parsed is skipped (reported to the frame source, which warns) when its record framing is intact.
 """
 
 from __future__ import annotations
@@ -18,12 +20,13 @@ from typing import Any, BinaryIO, Iterator
 
 from dm_vo.errors import DmVoError
 from dm_vo.sources.config import SourceConfig
-from dm_vo.sources.mcap_source import LogChannel, LogFrameSource, LogMessage, LogTruncated
+from dm_vo.sources.mcap_source import LogChannel, LogFrameSource, LogMessage, LogTruncated, _shown
 
 log = logging.getLogger("dm_vo.sources")
 
 BAG_MAGIC = b"#ROSBAG V2.0\n"
 OP_MSG_DATA, OP_BAG_HEADER, OP_INDEX_DATA, OP_CHUNK, OP_CHUNK_INFO, OP_CONNECTION = 0x02, 0x03, 0x04, 0x05, 0x06, 0x07
+DAMAGED_CHUNK = -2  # pseudo op yielded by _records for a chunk that cannot be decompressed or parsed
 MAX_RECORD = 1 << 31
 
 
@@ -99,6 +102,8 @@ class _Conn:
 class Ros1BagBackend:
     """Channels and decoded messages of a ROS 1 bag, read lazily."""
 
+    repair_tool = "rosbag reindex"  # named in the messages about a damaged bag
+
     def __init__(self, path: str | Path):
         self.path = str(path)
         p = Path(path)
@@ -117,10 +122,19 @@ class Ros1BagBackend:
                 rec = None
             self._data_start = f.tell() if rec else len(BAG_MAGIC)
         self._index_pos = 0
+        self._conn_count: int | None = None  # connections the header says the index lists
         if rec and _op(rec[0]) == OP_BAG_HEADER and "index_pos" in rec[0]:
-            (self._index_pos,) = struct.unpack("<Q", rec[0]["index_pos"][:8])
+            try:
+                (self._index_pos,) = struct.unpack("<Q", rec[0]["index_pos"][:8])
+                if "conn_count" in rec[0]:
+                    (self._conn_count,) = struct.unpack("<i", rec[0]["conn_count"][:4])
+            except struct.error:  # a damaged header: scan the chunks instead of trusting its offsets
+                self._index_pos, self._conn_count = 0, None
         self._types: dict[str, Any] = {}
+        self.damage = ""  # set when the bag cannot be scanned to its end (cut short or corrupt)
         self._conns, self._counts = self._read_index()
+        if rec is None and not self.damage:
+            self.damage = "the file ends before its bag header record"
 
     def _read_index(self) -> tuple[dict[int, _Conn], dict[int, int] | None]:
         size = Path(self.path).stat().st_size
@@ -139,18 +153,20 @@ class Ros1BagBackend:
                             for k in range(0, len(data) - 7, 8):
                                 cid, n = struct.unpack_from("<ii", data, k)
                                 counts[cid] = counts.get(cid, 0) + n
-                if conns:
+                if conns and (self._conn_count is None or len(conns) >= self._conn_count):
                     return conns, counts
-            except (LogTruncated, KeyError, struct.error) as e:
+            except (LogTruncated, KeyError, ValueError, struct.error) as e:
                 log.debug("%s: unreadable index (%s); scanning", self.path, e)
         # Unindexed or damaged: scan the chunks once for connection records.
         conns = {}
+        n_msgs = 0
         try:
             for kind, cid, fields, _ in self._records():
                 if kind == OP_CONNECTION and cid not in conns:
                     conns[cid] = fields
-        except LogTruncated:
-            pass
+                n_msgs += kind == OP_MSG_DATA
+        except LogTruncated as e:
+            self.damage = f"{n_msgs} message(s) readable, then {e}"
         return conns, None
 
     def _records(self) -> Iterator[tuple[int, int, Any, Any]]:
@@ -162,13 +178,19 @@ class Ros1BagBackend:
                     return
                 rec = _read_record(f)
                 if rec is None:
+                    if self._index_pos > f.tell():  # the header promised an index further on
+                        raise LogTruncated(f"file ends at byte {f.tell():,}, before its index at byte {self._index_pos:,}")
                     return
                 fields, data = rec
                 op = _op(fields)
                 if op == OP_CHUNK:
-                    inner = io.BytesIO(_decompress(fields, data))
-                    while (r := _read_record(inner)) is not None:
-                        yield from self._record(*r)
+                    start = f.tell() - len(data)
+                    try:
+                        inner = io.BytesIO(_decompress(fields, data))
+                        while (r := _read_record(inner)) is not None:
+                            yield from self._record(*r)
+                    except LogTruncated as e:  # the chunk's framing held: skip to the next chunk
+                        yield DAMAGED_CHUNK, -1, f"damaged chunk at byte {start:,} ({e})", None
                 else:
                     yield from self._record(fields, data)
 
@@ -210,6 +232,9 @@ class Ros1BagBackend:
         wanted = set(topics)
         conns: dict[int, _Conn] = dict(self._conns)
         for op, cid, a, data in self._records():
+            if op == DAMAGED_CHUNK:
+                yield LogMessage("", 0, None, a)
+                continue
             if op == OP_CONNECTION:
                 conns.setdefault(cid, a)
                 continue
@@ -220,7 +245,7 @@ class Ros1BagBackend:
                 msg = self._decoder(conn)()
                 msg.deserialize(data)
             except Exception as e:  # noqa: BLE001 - a corrupt payload is reported per message
-                yield LogMessage(conn.topic, a, None, f"{e.__class__.__name__}: {e}"[:200])
+                yield LogMessage(conn.topic, a, None, _shown(f"{e.__class__.__name__}: {e}")[:200])
                 continue
             yield LogMessage(conn.topic, a, msg)
 

@@ -16,8 +16,17 @@ import numpy as np
 
 from dm_vo.errors import DmVoError
 from dm_vo.sources.config import SourceConfig
-from dm_vo.sources.files import FileEntry, FileFrameSource, associate, check_image_files, monotonic_keep, select_entries
+from dm_vo.sources.files import (
+    FileEntry,
+    FileFrameSource,
+    associate,
+    check_image_files,
+    monotonic_keep,
+    parse_time,
+    select_entries,
+)
 from dm_vo.sources.intrinsics import INTRINSICS_FILE_NAMES, load_intrinsics_file, resolve_intrinsics_arg, tum_camera_for_path
+from dm_vo.text_files import read_text_lines
 from dm_vo.trajectory_io import read_tum
 
 log = logging.getLogger("dm_vo.sources")
@@ -31,20 +40,17 @@ def is_tum_dir(path: Path) -> bool:
 def read_file_list(path: Path) -> tuple[np.ndarray, list[Path]]:
     """A TUM "time path" list -> (times, absolute paths) in file order; every listed file must exist."""
     ts, files = [], []
-    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+    for lineno, line in enumerate(read_text_lines(path, "TUM rgb.txt / depth.txt"), 1):
         line = line.strip()
         if not line or line.startswith("#"):
             continue
         parts = line.split()
         if len(parts) < 2:
             raise DmVoError(f"{path}:{lineno}: expected 'timestamp filename'; is this a TUM rgb.txt / depth.txt?")
-        try:
-            ts.append(float(parts[0]))
-        except ValueError:
-            raise DmVoError(f"{path}:{lineno}: timestamp {parts[0]!r} is not a number") from None
+        ts.append(parse_time(parts[0], f"{path}:{lineno}"))
         f = path.parent / parts[1]
         if not f.is_file():
-            raise DmVoError(f"{path}:{lineno}: listed file {parts[1]} does not exist; fix the list or restore the file")
+            raise DmVoError(f"{path}:{lineno}: listed file {parts[1]!r} does not exist; fix the list or restore the file")
         files.append(f)
     return np.array(ts, dtype=float), files
 

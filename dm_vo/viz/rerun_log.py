@@ -28,11 +28,13 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from typing import ClassVar
 
 import cv2
 import numpy as np
 import rerun as rr
 
+from dm_vo.config_merge import NON_NEGATIVE, at_least, between
 from dm_vo.transforms import rot_to_quat
 
 
@@ -46,6 +48,12 @@ class RerunConfig:
     max_strip_points: int = 5000  # live trajectory points shown; older segments are cleared (0: keep all)
     strip_segment_points: int = 200  # points per trajectory / keyframe segment entity (bounds each message)
     batch_seconds: float = 5.0  # file-only recordings: data batched into one chunk per entity for this long
+
+    RANGES: ClassVar[dict] = {  # checked by dm_vo.config_merge.merge_config
+        "image_every": at_least(1), "image_max_width": at_least(16), "jpeg_quality": between(1, 100),
+        "strip_every": at_least(1), "max_strip_points": NON_NEGATIVE, "strip_segment_points": at_least(2),
+        "batch_seconds": NON_NEGATIVE,
+    }
 
 
 class SegmentedPath:

@@ -45,7 +45,7 @@ def write_sequence(frames: Iterable[Frame], out: str | os.PathLike, fmt: str, *,
         raise DmVoError(f"{out}: already exists; choose another output or pass --force to replace it")
     if cls.single_file and out.is_dir():
         raise DmVoError(f"{out}: is a directory; {fmt} writes one .mcap file, give a file name")
-    ctx = atomic_path(out) if cls.single_file else atomic_dir(out, overwrite=True)
+    ctx = atomic_path(out) if cls.single_file else atomic_dir(out, overwrite=True, command="synth")
     with ctx as tmp:
         w = cls(Path(tmp), depth=depth, jpeg_quality=int(jpeg_quality))
         try:

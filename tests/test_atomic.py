@@ -1,0 +1,98 @@
+"""dm_vo.atomic: complete-or-nothing writes, atomic folder swaps, and cleanup of temporaries a killed run left."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+
+import pytest
+
+from dm_vo.atomic import atomic_dir, atomic_path, make_temp, remove_stale_temps, write_text_atomic
+from dm_vo.output_guard import MARKER
+
+
+def _dead_pid() -> int:
+    p = subprocess.Popen([sys.executable, "-c", "pass"])
+    p.wait()
+    return p.pid
+
+
+def test_temporaries_carry_our_pid(tmp_path):
+    t = make_temp(tmp_path / "out.json")
+    assert t.name.startswith(f".out.json.{os.getpid()}.") and t.name.endswith(".tmp")
+    d = make_temp(tmp_path / "res", directory=True)
+    assert d.is_dir() and d.name.startswith(f".res.{os.getpid()}.")
+
+
+def test_failed_write_leaves_nothing(tmp_path):
+    target = tmp_path / "a.txt"
+    target.write_text("old")
+    with pytest.raises(RuntimeError):
+        with atomic_path(target) as tmp:
+            tmp.write_text("half")
+            raise RuntimeError("boom")
+    assert target.read_text() == "old" and sorted(p.name for p in tmp_path.iterdir()) == ["a.txt"]
+
+
+def test_atomic_dir_swaps_and_marks(tmp_path):
+    out = tmp_path / "res"
+    with atomic_dir(out, command="run") as tmp:
+        (tmp / "summary.json").write_text("1")
+    assert json.loads((out / MARKER).read_text())["entries"] == ["summary.json"]
+    with atomic_dir(out, command="run") as tmp:
+        (tmp / "summary.json").write_text("2")
+    assert (out / "summary.json").read_text() == "2"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["res"]  # the old result went with the swap
+    with pytest.raises(KeyboardInterrupt):
+        with atomic_dir(out, command="run") as tmp:
+            (tmp / "summary.json").write_text("3")
+            raise KeyboardInterrupt
+    assert (out / "summary.json").read_text() == "2" and sorted(p.name for p in tmp_path.iterdir()) == ["res"]
+
+
+def test_atomic_dir_never_replaces_a_file(tmp_path):
+    f = tmp_path / "res"
+    f.write_text("user data")
+    with pytest.raises(NotADirectoryError):
+        with atomic_dir(f) as tmp:
+            (tmp / "x").write_text("1")
+    assert f.read_text() == "user data" and sorted(p.name for p in tmp_path.iterdir()) == ["res"]
+
+
+def test_stale_temporaries_of_dead_processes_are_removed_with_a_warning(tmp_path, capsys):
+    dead = _dead_pid()
+    stale_dir = tmp_path / f".res.{dead}.abc123.tmp"
+    stale_dir.mkdir()
+    (stale_dir / "map.db").write_bytes(b"partial")
+    stale_file = tmp_path / f".res.{dead}.zz9.tmp"
+    stale_file.write_text("x")
+    live = tmp_path / f".res.{os.getppid()}.live1.tmp"  # our parent is alive and older than the file
+    live.mkdir()
+    other = tmp_path / f".other.{dead}.abc.tmp"  # a different output's temporary: not ours to judge here
+    other.mkdir()
+    user = tmp_path / ".res.backup.tmp"  # no pid in the name: not our pattern
+    user.mkdir()
+    removed = remove_stale_temps(tmp_path / "res")
+    assert sorted(removed) == sorted([stale_dir, stale_file])
+    assert live.exists() and other.exists() and user.exists()
+    err = capsys.readouterr().err
+    assert err.count("warning:") == 2 and f"pid {dead}" in err
+
+
+def test_reused_pid_is_recognised_by_age(tmp_path):
+    stale = tmp_path / f".res.{os.getppid()}.old.tmp"
+    stale.mkdir()
+    long_ago = time.time() - 10 * 365 * 86400  # before our parent started: its pid was reused since
+    os.utime(stale, (long_ago, long_ago))
+    assert remove_stale_temps(tmp_path / "res") == [stale]
+
+
+def test_next_write_into_the_same_place_cleans_up(tmp_path, capsys):
+    stale = tmp_path / f".out.json.{_dead_pid()}.q1w2e3.tmp"
+    stale.write_text("partial")
+    write_text_atomic(tmp_path / "out.json", "{}")
+    assert not stale.exists() and (tmp_path / "out.json").read_text() == "{}"
+    assert "removed a temporary left by an interrupted dm-vo" in capsys.readouterr().err
