@@ -20,8 +20,8 @@ from dm_vo.errors import DmVoError
 AUTO = "auto"
 
 # sha256 of shipped DeepMatcher weights that docs/vo.md shows at least as accurate as SIFT in VO. Add a file's
-# hash here only with those measurements in the docs. deepmatcher-cpu-v4 (1a808356...) is not: SIFT is ahead on
-# the bundled sample, TUM fr2 desk and the synthetic sequence (docs/vo.md).
+# hash here only with those measurements in the docs. deepmatcher-cpu-v4 (1a808356...) is not: it is ahead on the
+# bundled sample but behind SIFT on TUM fr2 desk, and the synthetic 640x480 sequence is not re-measured (docs/vo.md).
 VO_VALIDATED_WEIGHTS: frozenset[str] = frozenset()
 
 
