@@ -152,7 +152,8 @@ def test_json_with_keys(tmp_path):
     assert not json_with_keys("checkpoint")(p)
 
 
-def test_top_level_folders_and_mount_points_are_never_replaced():
+def test_top_level_folders_and_mount_points_are_never_replaced(monkeypatch):
+    monkeypatch.chdir("/")  # from a checkout under /tmp the cwd rule would answer first
     for d in ("/tmp", "/proc"):
         if os.path.isdir(d):
             with pytest.raises(DmVoError, match="top-level or mount-point|cannot write"):
