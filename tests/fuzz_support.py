@@ -9,13 +9,16 @@ the examples each test runs, e.g. ``DMVO_FUZZ_SCALE=10`` for a long hunt.
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import signal
 import tempfile
 from datetime import timedelta
 from typing import Any, Callable, Iterator
 
+import pytest
 from hypothesis import HealthCheck, settings
+from hypothesis import strategies as st
 from hypothesis.configuration import set_hypothesis_home_dir
 
 from dm_vo.errors import DmVoError
@@ -73,3 +76,22 @@ def outcome(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> tuple[Any, str
         return None, msg
     except Hang as e:
         raise AssertionError(str(e)) from None
+
+
+@pytest.fixture(autouse=True, scope="module")
+def quiet_sources():
+    """Thousands of expected reader warnings; the sources' stats keep them for the assertions."""
+    logger = logging.getLogger("dm_vo.sources")
+    level = logger.level
+    logger.setLevel(logging.ERROR)
+    yield
+    logger.setLevel(level)
+
+
+def flip_bytes(data: bytes, draw: st.DataObject) -> bytes:
+    """``data`` with 1-8 bytes XOR-ed by non-zero values at positions hypothesis draws."""
+    buf = bytearray(data)
+    flips = draw.draw(st.lists(st.tuples(st.integers(0, len(buf) - 1), st.integers(1, 255)), min_size=1, max_size=8))
+    for pos, x in flips:
+        buf[pos] ^= x
+    return bytes(buf)

@@ -7,7 +7,6 @@ property: every frame read is well formed with finite, strictly increasing times
 
 from __future__ import annotations
 
-import logging
 import math
 
 import cv2
@@ -17,7 +16,7 @@ pytest.importorskip("hypothesis")  # the test extra; without it the default suit
 from hypothesis import given, strategies as st  # noqa: E402
 
 from dm_vo.sources import open_source
-from tests.fuzz_support import fuzz_settings, outcome
+from tests.fuzz_support import fuzz_settings, outcome, quiet_sources  # noqa: F401 (quiet_sources: autouse fixture)
 
 pytestmark = pytest.mark.slow
 W, H = 32, 24
@@ -46,14 +45,6 @@ def list_file(kind: str):
     )
     return st.one_of(st.lists(line, max_size=7).map("\n".join), st.binary(max_size=60))
 
-
-@pytest.fixture(autouse=True, scope="module")
-def quiet_sources():
-    logger = logging.getLogger("dm_vo.sources")
-    level = logger.level
-    logger.setLevel(logging.ERROR)
-    yield
-    logger.setLevel(level)
 
 
 def make_tree(root) -> None:

@@ -10,7 +10,6 @@ the image messages the mcap library itself can still read, each intact, with a "
 from __future__ import annotations
 
 import contextlib
-import logging
 import struct
 from pathlib import Path
 
@@ -21,7 +20,7 @@ pytest.importorskip("hypothesis")  # the test extra; without it the default suit
 from hypothesis import given, strategies as st  # noqa: E402
 
 from dm_vo.sources import open_source
-from tests.fuzz_support import fuzz_settings, outcome
+from tests.fuzz_support import flip_bytes, fuzz_settings, outcome, quiet_sources  # noqa: F401 (quiet_sources: autouse fixture)
 from tests.test_sources_mcap import H, W, textured, write_foxglove, write_ros2
 
 pytestmark = pytest.mark.slow
@@ -69,15 +68,6 @@ def expected_image(variant: str, timestamp: float) -> np.ndarray:
 
 IMAGE_TOPIC = {"ros2": "/cam/image_raw"}
 
-
-@pytest.fixture(autouse=True, scope="module")
-def quiet_sources():
-    """Thousands of expected reader warnings; the sources' stats keep them for the assertions."""
-    logger = logging.getLogger("dm_vo.sources")
-    level = logger.level
-    logger.setLevel(logging.ERROR)
-    yield
-    logger.setLevel(level)
 
 
 class Logs(dict):
@@ -158,10 +148,7 @@ def test_truncated_at_any_fraction(tmp_path, logs, variant, frac, data):
 @fuzz_settings(300)
 @given(variant=st.sampled_from(VARIANTS), policy=st.sampled_from(["skip", "error"]), data=st.data())
 def test_byte_flips(tmp_path, logs, variant, policy, data):
-    buf = bytearray(logs[variant])
-    flips = data.draw(st.lists(st.tuples(st.integers(0, len(buf) - 1), st.integers(1, 255)), min_size=1, max_size=8))
-    for pos, x in flips:
-        buf[pos] ^= x
+    buf = flip_bytes(logs[variant], data)
     p = tmp_path / "flipped.mcap"
     p.write_bytes(bytes(buf))
     got, _ = outcome(read_frames, p, on_bad_frame=policy)

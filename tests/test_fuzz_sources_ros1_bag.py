@@ -8,7 +8,6 @@ of its complete chunks with a "truncated" warning, and a corrupt chunk costs onl
 
 from __future__ import annotations
 
-import logging
 import struct
 from pathlib import Path
 
@@ -18,7 +17,7 @@ pytest.importorskip("hypothesis")  # the test extra; without it the default suit
 from hypothesis import given, strategies as st  # noqa: E402
 
 from dm_vo.sources import open_source
-from tests.fuzz_support import fuzz_settings, outcome
+from tests.fuzz_support import flip_bytes, fuzz_settings, outcome, quiet_sources  # noqa: F401 (quiet_sources: autouse fixture)
 from tests.test_sources_ros1_bag import H, W, image, write_bag
 
 pytestmark = pytest.mark.slow
@@ -38,14 +37,6 @@ class Bags(dict):
     def __repr__(self) -> str:
         return f"<{len(self)} intact bags>"
 
-
-@pytest.fixture(autouse=True, scope="module")
-def quiet_sources():
-    logger = logging.getLogger("dm_vo.sources")
-    level = logger.level
-    logger.setLevel(logging.ERROR)
-    yield
-    logger.setLevel(level)
 
 
 @pytest.fixture(scope="module")
@@ -117,10 +108,7 @@ def test_truncated_at_any_fraction(tmp_path, bags, variant, frac, data):
 @fuzz_settings(300)
 @given(variant=st.sampled_from(sorted(VARIANTS)), policy=st.sampled_from(["skip", "error"]), data=st.data())
 def test_byte_flips(tmp_path, bags, variant, policy, data):
-    buf = bytearray(bags[variant])
-    flips = data.draw(st.lists(st.tuples(st.integers(0, len(buf) - 1), st.integers(1, 255)), min_size=1, max_size=8))
-    for pos, x in flips:
-        buf[pos] ^= x
+    buf = flip_bytes(bags[variant], data)
     p = tmp_path / "flipped.bag"
     p.write_bytes(bytes(buf))
     got, _ = outcome(read_frames, p, on_bad_frame=policy)

@@ -14,30 +14,16 @@ from matcher.geometry import token_grid
 from matcher.model import DeepMatcher
 from matcher.rope import RoPE2D, rotate
 from matcher.slimformer import SlimFormerLayer, SlimFormerStack
+from tests.matcher_support import randomise_norms
 
 TINY = dict(stem_dim=8, backbone_widths=[8, 16, 24], coarse_dim=32, fine_dim=16, num_units=2, fine_units=1,
             fine_head_dim=32, match_threshold=0.0, confidence_threshold=0.0)
 
 
-def _randomise_norms(module: torch.nn.Module, gen: torch.Generator) -> None:
-    """Non-trivial BatchNorm statistics / affine, LayerNorm affine and biases (all zero at init), so folding them
-    is actually tested."""
-    with torch.no_grad():
-        for m in module.modules():
-            if isinstance(m, (torch.nn.Linear, torch.nn.Conv2d)) and m.bias is not None:
-                m.bias.copy_((torch.rand(m.bias.shape, generator=gen) - 0.5) * 0.4)
-            if isinstance(m, torch.nn.BatchNorm2d):
-                m.running_mean.copy_(torch.rand(m.running_mean.shape, generator=gen) - 0.5)
-                m.running_var.copy_(torch.rand(m.running_var.shape, generator=gen) * 1.5 + 0.5)
-            if isinstance(m, (torch.nn.BatchNorm2d, torch.nn.LayerNorm)):
-                m.weight.copy_(torch.rand(m.weight.shape, generator=gen) + 0.5)
-                m.bias.copy_(torch.rand(m.bias.shape, generator=gen) - 0.5)
-
-
 def net(seed: int = 0, **kw) -> DeepMatcher:
     torch.manual_seed(seed)
     m = DeepMatcher(load_preset("deepmatcher-cpu", {**TINY, **kw})).eval()
-    _randomise_norms(m, torch.Generator().manual_seed(seed))
+    randomise_norms(m, torch.Generator().manual_seed(seed))
     return m
 
 
@@ -149,7 +135,7 @@ def test_layer_fast_equals_reference_fp64(v_source):
     torch.manual_seed(5)
     c = 32
     layer = SlimFormerLayer(c, 4, xi_init=0.5, v_source=v_source).double().eval()
-    _randomise_norms(layer, torch.Generator().manual_seed(5))
+    randomise_norms(layer, torch.Generator().manual_seed(5))
     rope = RoPE2D(c)
     u, r = torch.randn(2, 24, c, dtype=torch.float64), torch.randn(2, 24, c, dtype=torch.float64)
     pu, pr = token_grid((4, 6)).double(), token_grid((6, 4)).double()

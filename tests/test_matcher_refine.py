@@ -16,31 +16,16 @@ from matcher.refine import refine_fast
 from matcher.rope import RoPE2D
 from matcher.slimformer import SlimFormerLayer
 from matcher.window_former import window_layer, window_weights
+from tests.matcher_support import randomise_norms
 
 TINY = dict(stem_dim=8, backbone_widths=[8, 16, 24], coarse_dim=32, fine_dim=16, num_units=1, fine_units=1,
             fine_head_dim=32, match_threshold=0.0, confidence_threshold=0.0)
 
 
-def _randomise(module: torch.nn.Module, gen: torch.Generator) -> None:
-    """Non-zero biases and non-trivial norm affines/statistics, so every folded term is exercised."""
-    with torch.no_grad():
-        for m in module.modules():
-            if isinstance(m, (torch.nn.Linear, torch.nn.Conv2d)) and m.bias is not None:
-                m.bias.copy_((torch.rand(m.bias.shape, generator=gen) - 0.5) * 0.4)
-            if isinstance(m, torch.nn.BatchNorm2d):
-                m.running_mean.copy_(torch.rand(m.running_mean.shape, generator=gen) - 0.5)
-                m.running_var.copy_(torch.rand(m.running_var.shape, generator=gen) + 0.5)
-            if isinstance(m, (torch.nn.BatchNorm2d, torch.nn.LayerNorm)):
-                m.weight.copy_(torch.rand(m.weight.shape, generator=gen) + 0.5)
-                m.bias.copy_(torch.rand(m.bias.shape, generator=gen) - 0.5)
-            if isinstance(m, SlimFormerLayer):
-                m.xi.copy_(torch.rand(m.xi.shape, generator=gen) + 0.5)  # large layer scale: the stack matters
-
-
 def _net(seed: int = 0, **kw) -> DeepMatcher:
     torch.manual_seed(seed)
     m = DeepMatcher(load_preset("deepmatcher-cpu", {**TINY, **kw})).eval()
-    _randomise(m, torch.Generator().manual_seed(seed))
+    randomise_norms(m, torch.Generator().manual_seed(seed), var_spread=1.0, layer_scale=True)
     return m
 
 
@@ -123,7 +108,7 @@ def test_window_layer_equals_the_reference_layer_fp64(v_source):
     torch.manual_seed(5)
     c, k = 32, 6
     layer = SlimFormerLayer(c, 4, xi_init=0.5, v_source=v_source).double().eval()
-    _randomise(layer, torch.Generator().manual_seed(5))
+    randomise_norms(layer, torch.Generator().manual_seed(5), var_spread=1.0, layer_scale=True)
     rope = RoPE2D(c)
     pos = window_offsets(dtype=torch.float64)
     u, r = torch.randn(k, 25, c, dtype=torch.float64), torch.randn(k, 25, c, dtype=torch.float64)
