@@ -95,3 +95,14 @@ def flip_bytes(data: bytes, draw: st.DataObject) -> bytes:
     for pos, x in flips:
         buf[pos] ^= x
     return bytes(buf)
+
+
+class IntactFiles(dict):
+    """variant -> bytes of an intact file; a short repr keeps hypothesis' failure reports readable."""
+
+    def __init__(self, kind: str, files: dict):
+        super().__init__(files)
+        self.kind = kind
+
+    def __repr__(self) -> str:
+        return f"<{len(self)} intact {self.kind}>"

@@ -20,8 +20,8 @@ pytest.importorskip("hypothesis")  # the test extra; without it the default suit
 from hypothesis import given, strategies as st  # noqa: E402
 
 from dm_vo.sources import open_source
-from tests.fuzz_support import flip_bytes, fuzz_settings, outcome, quiet_sources  # noqa: F401 (quiet_sources: autouse fixture)
-from tests.test_sources_mcap import H, W, textured, write_foxglove, write_ros2
+from tests.fuzz_support import IntactFiles, flip_bytes, fuzz_settings, outcome, quiet_sources  # noqa: F401 (quiet_sources: autouse fixture)
+from tests.test_sources_mcap import H, W, _foxglove_descriptor, textured, write_foxglove, write_ros2
 
 pytestmark = pytest.mark.slow
 N_FRAMES = 8
@@ -69,18 +69,10 @@ def expected_image(variant: str, timestamp: float) -> np.ndarray:
 IMAGE_TOPIC = {"ros2": "/cam/image_raw"}
 
 
-
-class Logs(dict):
-    """variant -> bytes of the intact log; a short repr keeps hypothesis' failure reports readable."""
-
-    def __repr__(self) -> str:
-        return f"<{len(self)} intact logs>"
-
-
 @pytest.fixture(scope="module")
-def logs(tmp_path_factory) -> Logs:
+def logs(tmp_path_factory) -> IntactFiles:
     d = tmp_path_factory.mktemp("mcap_bases")
-    return Logs({v: write_variant(d / f"{v}.mcap", v).read_bytes() for v in VARIANTS})
+    return IntactFiles("logs", {v: write_variant(d / f"{v}.mcap", v).read_bytes() for v in VARIANTS})
 
 
 def outer_records(data: bytes) -> list[tuple[int, int, int]]:
@@ -233,25 +225,10 @@ MSG_ENCODINGS = ["protobuf", "cdr", "ros1", "json", "", "cbor"]
 
 def _descriptor_of(name: str) -> bytes:
     """A FileDescriptorSet for a real foxglove message (possibly not the one the channel claims)."""
-    from google.protobuf import descriptor_pb2
-
     import foxglove_schemas_protobuf.CompressedImage_pb2 as ci
     import foxglove_schemas_protobuf.PoseInFrame_pb2 as pf
 
-    mod = ci if "Image" in name else pf
-    fds = descriptor_pb2.FileDescriptorSet()
-    seen = set()
-
-    def add(fd):
-        if fd.name in seen:
-            return
-        seen.add(fd.name)
-        for dep in fd.dependencies:
-            add(dep)
-        fds.file.add().ParseFromString(fd.serialized_pb)
-
-    add(mod.DESCRIPTOR)
-    return fds.SerializeToString()
+    return _foxglove_descriptor(ci if "Image" in name else pf)
 
 
 channel_spec = st.fixed_dictionaries({

@@ -17,7 +17,7 @@ pytest.importorskip("hypothesis")  # the test extra; without it the default suit
 from hypothesis import given, strategies as st  # noqa: E402
 
 from dm_vo.sources import open_source
-from tests.fuzz_support import flip_bytes, fuzz_settings, outcome, quiet_sources  # noqa: F401 (quiet_sources: autouse fixture)
+from tests.fuzz_support import IntactFiles, flip_bytes, fuzz_settings, outcome, quiet_sources  # noqa: F401 (quiet_sources: autouse fixture)
 from tests.test_sources_ros1_bag import H, W, image, write_bag
 
 pytestmark = pytest.mark.slow
@@ -31,18 +31,10 @@ VARIANTS = {  # name -> (compression, frames per chunk)
 }
 
 
-class Bags(dict):
-    """variant -> bytes of the intact bag; a short repr keeps hypothesis' failure reports readable."""
-
-    def __repr__(self) -> str:
-        return f"<{len(self)} intact bags>"
-
-
-
 @pytest.fixture(scope="module")
-def bags(tmp_path_factory) -> Bags:
+def bags(tmp_path_factory) -> IntactFiles:
     d = tmp_path_factory.mktemp("bag_bases")
-    return Bags({v: write_bag(d / f"{v}.bag", n=N_FRAMES, compression=c, msgs_per_chunk=m).read_bytes()
+    return IntactFiles("bags", {v: write_bag(d / f"{v}.bag", n=N_FRAMES, compression=c, msgs_per_chunk=m).read_bytes()
                  for v, (c, m) in VARIANTS.items()})
 
 
