@@ -9,15 +9,19 @@ import numpy as np
 import pytest
 
 from apps.cli import main
+from dm_vo.output_guard import MARKER
 
 
 def _digest(root: Path) -> str:
-    """Hash of a file, or of a directory's relative names and contents."""
+    """Hash of a file, or of a directory's relative names and contents.
+
+    The result marker is left out: it records when the result was written, so two runs a second apart differ.
+    """
     h = hashlib.sha256()
     if root.is_file():
         h.update(root.read_bytes())
         return h.hexdigest()
-    for p in sorted(p for p in root.rglob("*") if p.is_file()):
+    for p in sorted(p for p in root.rglob("*") if p.is_file() and p.name != MARKER):
         h.update(str(p.relative_to(root)).encode())
         h.update(p.read_bytes())
     return h.hexdigest()
