@@ -114,7 +114,10 @@ class SegmentedPath:
 
     def clear_all(self) -> None:
         """Clear every segment from now on (e.g. live data replaced by a final version)."""
-        self.rec.log(self.path, rr.Clear(recursive=True))
+        # One flat clear per logged segment: rerun deprecates recursive clears.
+        for k in [k for k, _ in self._live] + [self._k]:
+            self.rec.log(self.entity(k), rr.Clear(recursive=False))
+        self._live = []
 
 
 class RerunLogger:
