@@ -22,10 +22,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from rich.console import Console
-from rich.progress import Progress
-from rich.table import Table
 from torch.utils.flop_counter import FlopCounterMode
+from tqdm import tqdm
+
+from apps.text_table import markdown_table
 
 DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16}
 
@@ -177,7 +177,7 @@ def cpu_features() -> dict:
     return {"torch_capability": torch.backends.cpu.get_cpu_capability(), **{f: f in flags for f in wanted}}
 
 
-def refinement_overhead(w: int, h: int, repeats: int, precision: str, console: Console) -> dict:
+def refinement_overhead(w: int, h: int, repeats: int, precision: str) -> dict:
     """match() with the shipped refinement vs the paper's single FMM pass, and the stage times, on one real pair
     with the shipped weights; runs alternated. Ratios from wall time and from this process's CPU time (the
     latter is less disturbed when other processes share the cores)."""
@@ -235,13 +235,10 @@ def refinement_overhead(w: int, h: int, repeats: int, precision: str, console: C
            "settings": {"fine_passes": cfg.fine_passes, "symmetric_fine": cfg.symmetric_fine}, "matches": k,
            "median_wall_cpu_s": med, "overhead_ratio_wall_cpu": ratio, "overhead_ratio_vs_new_single_pass": ratio_new,
            "cpu": cpu_features(), "threads": torch.get_num_threads()}
-    table = Table(title=f"refinement overhead, shipped weights, {what} at {w}x{h}, {rec['precision']}")
-    for col in ("step", "wall s", "CPU s"):
-        table.add_column(col, justify="right" if col != "step" else "left")
-    for name in ("match_shipped", "match_paper", "coarse", "one_pass", "one_pass_new_code", "shipped_refine"):
-        table.add_row(name, f"{med[name][0]:.3f}", f"{med[name][1]:.3f}")
-    console.print(table)
-    console.print(
+    steps = ("match_shipped", "match_paper", "coarse", "one_pass", "one_pass_new_code", "shipped_refine")
+    print(markdown_table(("step", "wall s", "CPU s"), [(n, f"{med[n][0]:.3f}", f"{med[n][1]:.3f}") for n in steps],
+                         f"refinement overhead, shipped weights, {what} at {w}x{h}, {rec['precision']}", left=("step",)))
+    print(
         f"refinement overhead match(shipped: {cfg.fine_passes} passes, symmetric {cfg.symmetric_fine}) / match(paper: "
         f"coarse + one fine pass) = {ratio[0]:.2f}x wall, {ratio[1]:.2f}x CPU time (target <= 1.3x); against the "
         f"inference path's own single pass {ratio_new[0]:.2f}x / {ratio_new[1]:.2f}x; {k['match_shipped']} matches; "
@@ -283,14 +280,13 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    console = Console()
     refinement = None
     if not args.no_refinement:
-        refinement = refinement_overhead(*_size(args.refine_size), args.refine_repeats, args.precision, console)
+        refinement = refinement_overhead(*_size(args.refine_size), args.refine_repeats, args.precision)
     if args.refinement_only:
         if args.json:
             _write_json(Path(args.json), {"refinement": refinement})
-            console.print(f"wrote {args.json}")
+            print(f"wrote {args.json}")
         return 0
     hw = {
         "cpu": platform.processor() or platform.machine(),
@@ -307,7 +303,7 @@ def main(argv: list[str] | None = None) -> int:
     except OSError:
         pass
     gflops = {name: matmul_gflops(dt) for name, dt in DTYPES.items() if name in args.dtypes}
-    console.print(f"hardware: {hw}; matmul GFLOP/s: " + ", ".join(f"{k} {v:.1f}" for k, v in gflops.items()))
+    print(f"hardware: {hw}; matmul GFLOP/s: " + ", ".join(f"{k} {v:.1f}" for k, v in gflops.items()))
 
     runners = []
     for s in args.sizes:
@@ -316,20 +312,17 @@ def main(argv: list[str] | None = None) -> int:
             runners.append(Runner("deepmatcher", args.preset, w, h, dt))
             if not args.no_loftr:
                 runners.append(Runner("loftr", args.preset, w, h, dt))
-    with Progress(console=console, transient=True) as prog:
-        task = prog.add_task("warm-up + MAC count", total=len(runners) * (1 + args.repeats))
+    with tqdm(total=len(runners) * (1 + args.repeats), desc="warm-up + MAC count", leave=False, disable=None) as bar:
         for r in runners:
             r.warmup_and_count()
-            prog.advance(task)
-        prog.update(task, description="timed runs (alternating)")
+            bar.update(1)
+        bar.set_description("timed runs (alternating)")
         for _ in range(args.repeats):
             for r in runners:
                 r.run()
-                prog.advance(task)
+                bar.update(1)
 
-    table = Table(title="matcher speed (median of alternated runs)")
-    for col in ("config", "time s", "K", "G MACs", "MAC/s (G)", "% of matmul", "vs LoFTR"):
-        table.add_column(col, justify="right" if col != "config" else "left")
+    rows = []
     results = []
     for r in runners:
         med = statistics.median(r.times)
@@ -343,10 +336,11 @@ def main(argv: list[str] | None = None) -> int:
         other = by.get(("loftr", tuple(rec["size"]), rec["dtype"]))
         ratio = rec["median_s"] / other["median_s"] if other and rec["kind"] == "deepmatcher" else None
         rec["ratio_vs_loftr"] = ratio
-        table.add_row(rec["label"], f"{rec['median_s']:.3f}", str(int(np.median(rec["k"]))), f"{rec['macs'] / 1e9:.1f}",
-                      f"{rec['mac_per_s'] / 1e9:.1f}", f"{100 * rec['frac_of_matmul']:.0f}%",
-                      "" if ratio is None else f"{ratio:.2f}x")
-    console.print(table)
+        rows.append((rec["label"], f"{rec['median_s']:.3f}", str(int(np.median(rec["k"]))), f"{rec['macs'] / 1e9:.1f}",
+                     f"{rec['mac_per_s'] / 1e9:.1f}", f"{100 * rec['frac_of_matmul']:.0f}%",
+                     "" if ratio is None else f"{ratio:.2f}x"))
+    print(markdown_table(("config", "time s", "K", "G MACs", "MAC/s (G)", "% of matmul", "vs LoFTR"), rows,
+                         "matcher speed (median of alternated runs)", left=("config",)))
 
     from matcher.config import load_preset
 
@@ -357,7 +351,7 @@ def main(argv: list[str] | None = None) -> int:
     for dt in args.dtypes:
         t = slimformer_scaling(cfg.coarse_dim, tokens, DTYPES[dt], args.layer_reps)
         scaling[dt] = {str(f): v for f, v in t.items()}
-        console.print(
+        print(
             f"SlimFormer layer C={cfg.coarse_dim} {dt}: N={tokens}: {t[1] * 1e3:.1f} ms, 2N: {t[2] * 1e3:.1f} ms "
             f"({t[2] / t[1]:.2f}x), 4N: {t[4] * 1e3:.1f} ms ({t[4] / t[1]:.2f}x)"
         )
@@ -369,7 +363,7 @@ def main(argv: list[str] | None = None) -> int:
         out = {"hardware": hw, "matmul_gflops": gflops, "runs": results, "slimformer_layer_s": scaling,
                "preset": args.preset, "refinement": refinement}
         _write_json(Path(args.json), out)
-        console.print(f"wrote {args.json}")
+        print(f"wrote {args.json}")
     return 0
 
 

@@ -2,8 +2,9 @@
 other) and RSS vs length.
 
 Runs the real ``run_sequence`` (map.db, recording, trajectory, the matcher and options ``dm-vo run`` uses) on a
-cheap synthetic RGB-D source: a textured plane seen by a camera moving on a closed loop, rendered by one
-``warpPerspective`` per frame, so decode cost is small and the sequence can be arbitrarily long. Current and
+cheap synthetic RGB-D source (``dm_vo.synth.plane_source.PlaneSource``: a textured plane seen by a camera moving on
+a closed loop, rendered by one ``warpPerspective`` per frame), so decode cost is small and the sequence can be
+arbitrarily long; ``summary.json``'s time breakdown gives the parts. Current and
 peak RSS and the keyframe count are sampled as frames are pulled; the report gives the RSS slope in MB per 1000
 frames (least squares over the checkpoints after the first quarter, i.e. after warm-up) and, since the keyframe
 graph and map grow with the keyframes by design, also in MB per 100 keyframes, plus the bytes the per-frame
@@ -28,92 +29,33 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Iterator
+from typing import Callable, Iterable, Iterator
 
-import cv2
 import numpy as np
 
 from apps.process_memory import limit_malloc_arenas
 from dm_vo.errors import DmVoError
 from dm_vo.frame_records import RECORD_DTYPE
-from dm_vo.transforms import make_pose
-from dm_vo.types import Frame, Intrinsics
+from dm_vo.synth.plane_source import PlaneSource
+from dm_vo.tracking.results import FrameObserver, FrameResult, FrontendReport
+from dm_vo.types import Frame
 
 
-class PlaneSource:
-    """Endless-texture plane z = ``depth`` (world), camera circling in front of it; images, depth and GT pose."""
+class SampledSource:
+    """The first ``n_frames`` frames of ``source``, sampling current and peak RSS and the keyframe count so far
+    (``keyframe_count``) every ``every`` frames and at the last one; its first two images are kept for the
+    pair-match timing."""
 
-    path = "synthetic-plane"
-
-    def __init__(self, n_frames: int, size: tuple[int, int] = (320, 240), depth: float = 2.0, seed: int = 0):
-        self.n = int(n_frames)
-        self.w, self.h = size
-        self.depth = float(depth)
-        f = 0.9 * self.w
-        self.intr = Intrinsics(f, f, (self.w - 1) / 2, (self.h - 1) / 2, self.w, self.h)
-        rng = np.random.default_rng(seed)
-        tex = rng.integers(0, 256, (96, 96), dtype=np.uint8)
-        tex = cv2.resize(tex, (1536, 1536), interpolation=cv2.INTER_CUBIC)
-        self.tex = cv2.GaussianBlur(tex, (0, 0), 1.2)
-        self.tex_m = 4.0  # the texture covers 4 m x 4 m of the plane, centred on the origin
+    def __init__(self, source: Iterable[Frame], n_frames: int, every: int = 250,
+                 keyframe_count: Callable[[], int] = lambda: 0, path: str | None = None):
+        self.source = source
+        self.path = path or str(getattr(source, "path", "") or "frames")
+        hint = source.length_hint() if hasattr(source, "length_hint") else None
+        self.n = int(n_frames) if not hint else min(int(n_frames), int(hint))
+        self.every = max(1, int(every))
+        self.keyframe_count = keyframe_count
         self.rss_samples: list[tuple[int, float]] = []  # (frame, peak RSS MB)
         self.checkpoints: list[dict] = []  # frame, current and peak RSS, keyframes so far
-        self.keyframe_count = lambda: 0  # set by the benchmark to read the frontend's keyframe count
-        self.every = 250
-        K = self.intr.K
-        u, v = np.meshgrid(np.arange(self.w, dtype=np.float32), np.arange(self.h, dtype=np.float32))
-        self._rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)  # per pixel, fixed
-
-    def length_hint(self) -> int:
-        return self.n
-
-    def pose(self, i: int) -> np.ndarray:
-        a = 2 * np.pi * i / 600.0  # one loop every 600 frames
-        c = np.array([0.4 * np.cos(a), 0.3 * np.sin(2 * a), 0.15 * np.sin(a)])
-        yaw, pitch = 0.12 * np.sin(a), 0.08 * np.cos(a)
-        R = cv2.Rodrigues(np.array([pitch, yaw, 0.05 * np.sin(3 * a)]))[0]
-        return make_pose(R, c)
-
-    def render(self, T_wc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        K = self.intr.K
-        R, c = T_wc[:3, :3], T_wc[:3, 3]
-        # Plane point (X, Y, depth) -> camera: x_c = R^T (X - c). Texture pixel (u, v) <-> plane (X, Y).
-        s = self.tex.shape[0] / self.tex_m
-        A = np.array([[1 / s, 0, -self.tex_m / 2], [0, 1 / s, -self.tex_m / 2], [0, 0, 1.0]])  # tex px -> (X, Y, 1)
-        M = R.T @ np.array([[1, 0, -c[0]], [0, 1, -c[1]], [0, 0, self.depth - c[2]]])  # (X, Y, 1) -> camera
-        H = K @ M @ A
-        img = cv2.warpPerspective(self.tex, H, (self.w, self.h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
-        # Depth along z of each pixel's ray hitting the plane.
-        rw_z = self._rays @ R[2, :].astype(np.float32)
-        lam = (self.depth - c[2]) / np.maximum(rw_z, 1e-6)
-        return img, lam.astype(np.float32)
-
-    def __iter__(self) -> Iterator[Frame]:
-        for i in range(self.n):
-            T = self.pose(i)
-            img, depth = self.render(T)
-            if i % self.every == 0 or i == self.n - 1:
-                self.rss_samples.append((i, peak_rss_mb()))
-                self.checkpoints.append({"frame": i, "rss_mb": current_rss_mb(), "peak_rss_mb": peak_rss_mb(),
-                                         "keyframes": int(self.keyframe_count())})
-            yield Frame(i, i / 30.0, img, self.intr, depth, T, name=f"plane_{i:05d}")
-
-
-class RecordedSource:
-    """A real sequence (anything ``dm_vo.sources.open_source`` reads), first ``n_frames`` frames, with the same RSS
-    checkpoints as ``PlaneSource``; ``first_images`` keeps its first two images for the pair-match timing."""
-
-    def __init__(self, path: str, n_frames: int, intrinsics: str | None = None):
-        from dm_vo.sources import open_source
-
-        self.source = open_source(path, intrinsics=intrinsics) if intrinsics else open_source(path)
-        self.path = str(path)
-        hint = self.source.length_hint() if hasattr(self.source, "length_hint") else None
-        self.n = int(n_frames) if not hint else min(int(n_frames), int(hint))
-        self.rss_samples: list[tuple[int, float]] = []
-        self.checkpoints: list[dict] = []
-        self.keyframe_count = lambda: 0
-        self.every = 250
         self.first_images: list[np.ndarray] = []
         self.size: tuple[int, int] | None = None
 
@@ -121,7 +63,6 @@ class RecordedSource:
         return self.n
 
     def __iter__(self) -> Iterator[Frame]:
-        i = -1
         for i, frame in enumerate(self.source):
             if i >= self.n:
                 break
@@ -133,6 +74,20 @@ class RecordedSource:
                 self.checkpoints.append({"frame": i, "rss_mb": current_rss_mb(), "peak_rss_mb": peak_rss_mb(),
                                          "keyframes": int(self.keyframe_count())})
             yield frame
+
+
+class _Watch(FrameObserver):
+    """Keyframes made so far (for the RSS checkpoints) and the frontend's final report."""
+
+    def __init__(self) -> None:
+        self.keyframes = 0
+        self.report: FrontendReport | None = None
+
+    def on_frame(self, frame: Frame, result: FrameResult) -> None:
+        self.keyframes += len(result.keyframes)
+
+    def on_finish(self, report: FrontendReport) -> None:
+        self.report = report
 
 
 def pair_match_seconds(matcher, image0: np.ndarray, image1: np.ndarray, repeats: int = 3) -> float:
@@ -191,33 +146,6 @@ def parse_size(text: str) -> tuple[int, int]:
 PARTS = ["decode", "matcher", "geometry", "graph", "rerun", "map", "other"]
 
 
-def _timed(cls: type, methods: tuple[str, ...], acc: dict, key: str) -> type:
-    """Subclass of ``cls`` whose ``methods`` (and constructor) add their wall time to ``acc[key]``.
-
-    Only the outermost timed call counts, so a timed method calling another (``__exit__`` → ``close``) is not
-    counted twice.
-    """
-    depth = [0]
-
-    def wrap(name: str):
-        orig = getattr(cls, name)
-
-        def timed(self, *a, **kw):
-            depth[0] += 1
-            t = time.perf_counter()
-            try:
-                return orig(self, *a, **kw)
-            finally:
-                depth[0] -= 1
-                if depth[0] == 0:
-                    acc[key] += time.perf_counter() - t
-
-        timed.__name__ = name
-        return timed
-
-    return type(f"Timed{cls.__name__}", (cls,), {m: wrap(m) for m in ("__init__", *methods) if hasattr(cls, m)})
-
-
 def effective_matcher_options(cfg) -> dict:
     """The options run_sequence gives the matcher: VO's defaults for it, then the config's."""
     from dm_vo.matchers.auto import choose_matcher
@@ -228,57 +156,37 @@ def effective_matcher_options(cfg) -> dict:
 
 def run_once(frames: int, size: tuple[int, int], cfg, progress: bool = True, every: int = 250, out: str | None = None,
              source: str | None = None, intrinsics: str | None = None, pair_repeats: int = 3) -> dict:
-    """One instrumented ``run_sequence`` over the plane source (or the real sequence ``source``); the measurements
-    as a dict, with the VO matcher time per frame against one pair ``match()`` timed in the same process."""
-    import dm_vo.vo_runner as vo_runner
+    """One ``run_sequence`` over the plane source (or the real sequence ``source``); the measurements as a dict,
+    with the VO matcher time per frame against one pair ``match()`` timed in the same process."""
+    from dm_vo.vo_runner import run_sequence, vo_matcher
 
-    src = PlaneSource(frames, size) if source is None else RecordedSource(source, frames, intrinsics)
-    src.every = max(1, every)
-    created: list = []
-    acc = {"rerun": 0.0, "map": 0.0}
-    orig = (vo_runner.Frontend, vo_runner.RerunLogger, vo_runner.MapWriter)
+    if source is None:
+        base = PlaneSource(frames, size)
+    else:
+        from dm_vo.sources import open_source
 
-    class _CountingFrontend(orig[0]):
-        def __init__(self, *a, **kw):
-            super().__init__(*a, **kw)
-            created.append(self)
-
-    src.keyframe_count = lambda: len(created[-1].graph) if created else 0
-    vo_runner.Frontend = _CountingFrontend
-    # Only what runs inside run_sequence's timed loop ("total"): the recording's log_final/close come after it.
-    vo_runner.RerunLogger = _timed(orig[1], ("log_frame", "log_keyframe"), acc, "rerun")
-    vo_runner.MapWriter = _timed(orig[2], ("add_keyframe", "add_points", "update_pose", "set_meta", "read_keyframe",
-                                           "close", "__exit__"), acc, "map")
+        base = open_source(source, intrinsics=intrinsics) if intrinsics else open_source(source)
+    watch = _Watch()
+    src = SampledSource(base, frames, every, lambda: watch.keyframes, None if source is None else str(source))
+    matcher = vo_matcher(None, cfg)
     with tempfile.TemporaryDirectory() as tmp:
         out_dir = Path(out) if out else Path(tmp) / "run"
         rss0 = peak_rss_mb()
         t0 = time.perf_counter()
-        try:
-            s = vo_runner.run_sequence(src, out_dir, config=cfg, progress=progress)
-        finally:
-            vo_runner.Frontend, vo_runner.RerunLogger, vo_runner.MapWriter = orig
+        s = run_sequence(src, out_dir, matcher=matcher, config=cfg, progress=progress, observers=[watch])
         wall = time.perf_counter() - t0
         rrd = out_dir / "recording.rrd"
         rrd_mb = rrd.stat().st_size / 2**20 if rrd.is_file() else None
-    fe = created[-1]
-    if source is None:
-        pair = (src.render(src.pose(0))[0], src.render(src.pose(1))[0])
-    else:
-        pair = tuple(src.first_images) if len(src.first_images) == 2 else None
-        size = src.size or size
-    pair_s = pair_match_seconds(fe.matcher, *pair, repeats=pair_repeats) if pair and pair_repeats > 0 else None
+    report = watch.report
+    size = src.size or size
+    pair = tuple(src.first_images) if len(src.first_images) == 2 else None
+    pair_s = pair_match_seconds(matcher, *pair, repeats=pair_repeats) if pair and pair_repeats > 0 else None
     sec = dict(s["seconds"])
     n = s["frames"]
     loop = sec["total"]
-    sec["rerun"], sec["map"] = acc["rerun"], acc["map"]
     parts = PARTS[:4] + (["local_ba"] if "local_ba" in sec else []) + PARTS[4:]  # local_ba: timed when enabled
-    # run_sequence's "other" holds the recording and the map; the rest (descriptors, checks, progress) stays "other".
-    sec["other"] = max(loop - sum(sec[k] for k in parts[:-1]), 0.0)
     breakdown = {k: {"ms_per_frame": 1000 * sec[k] / n, "percent": 100 * sec[k] / loop} for k in parts}
-    records = fe._records  # FrameRecords: allocated chunks of RECORD_DTYPE rows
-    tb = records.nbytes
     cps = src.checkpoints
-    matcher = fe.matcher
     sift = getattr(matcher, "_sift", None)
     return {
         "frames": n, "size": f"{size[0]}x{size[1]}", "matcher": s["matcher"],
@@ -290,9 +198,10 @@ def run_once(frames: int, size: tuple[int, int], cfg, progress: bool = True, eve
         "non_matcher_ms_per_frame": 1000 * (loop - sec["matcher"]) / n,
         "peak_rss_mb": src.rss_samples, "max_rss_mb": peak_rss_mb(), "rss_before_mb": rss0, "rss_checkpoints": cps,
         "rss_slope": {"current": rss_slopes(cps, "rss_mb"), "peak": rss_slopes(cps, "peak_rss_mb")},
-        "trajectory": {"records": len(records), "bytes": tb, "bytes_per_frame": RECORD_DTYPE.itemsize},
+        "trajectory": {"records": len(report.trajectory.poses), "bytes": report.record_bytes,
+                       "bytes_per_frame": RECORD_DTYPE.itemsize},
         "keyframe_reuses": s.get("keyframe_reuses", 0),
-        "graph_factors": int(fe.graph._all.size()) if hasattr(fe.graph, "_all") else None,
+        "graph_factors": int(report.graph._all.size()) if hasattr(report.graph, "_all") else None,
         "rerun": bool(cfg.rerun.enabled), "recording_mb": rrd_mb,
         "ate_rmse_m": (s["ate"] or {}).get("rmse"),
         "source": src.path, "matcher_choice": s.get("matcher_choice"), "matcher_info": s.get("matcher_info"),

@@ -82,8 +82,8 @@ def register(subparsers) -> None:
                    help="scenes run in parallel on a local process pool (default: half the CPUs)")
     s.add_argument("--ray", metavar="ADDRESS", help="run scenes as Ray tasks: 'local', 'auto' or ray://host:port")
     s.add_argument("--timeout", type=positive_float, help="seconds per scene before its run is killed")
-    s.add_argument("--run-arg", action="append", default=[], metavar="ARG",
-                   help="extra argument passed to `dm-vo run` (repeatable, e.g. --run-arg=--config --run-arg=vo.yaml)")
+    s.add_argument("--config", help="VO config YAML for every scene's run, merged over the defaults (as dm-vo run --config)")
+    s.add_argument("--no-depth", action="store_true", help="run every scene monocular (as dm-vo run --no-depth)")
     s.add_argument("--no-plots", action="store_true")
     s.set_defaults(func=_cmd_scannet)
 
@@ -231,15 +231,16 @@ def _cmd_pairs(args) -> int:
 
 def _cmd_scannet(args) -> int:
     from dm_vo.eval.scannet_e2e import make_jobs, parse_scene_list, run_scenes, write_reports
+    from dm_vo.viz.plots import plot_scene_ate
 
     from dm_vo.output_guard import check_output, update_marker
 
-    check_output(args.out, "eval", inputs=[args.scans], overwrite=args.overwrite)
+    check_output(args.out, "eval", inputs=[args.scans, *([args.config] if args.config else [])], overwrite=args.overwrite)
     scenes = parse_scene_list(args.scenes, args.scans)
     jobs = make_jobs(args.scans, scenes, args.out, matcher=args.matcher, step=args.step, max_frames=args.max_frames,
-                     fps=args.fps, extra_args=list(args.run_arg), timeout_s=args.timeout, align=args.align,
+                     fps=args.fps, config=args.config, no_depth=args.no_depth, timeout_s=args.timeout, align=args.align,
                      rpe_delta=args.rpe_delta, rpe_unit=args.rpe_unit, plots=not args.no_plots)
-    results = run_scenes(jobs, workers=args.workers, ray_address=args.ray)
+    results = run_scenes(jobs, workers=args.workers, ray_address=args.ray, plotter=plot_scene_ate)
     config = {"matcher": args.matcher, "step": args.step, "max_frames": args.max_frames, "align": args.align,
               "rpe": f"{args.rpe_delta:g} {args.rpe_unit}", "parallel": f"ray {args.ray}" if args.ray else
               f"{args.workers} local workers"}

@@ -1,6 +1,6 @@
 """``dm-vo map SOURCE... --out map.db --poses gt``: a relocalization map from an already-posed sequence.
 
-Sources: a 7-Scenes sequence or scene folder (read by ``dm_vo.reloc.sevenscenes``), or anything
+Sources: a 7-Scenes sequence or scene folder (read by ``dm_vo.sources.sevenscenes``), or anything
 ``dm_vo.sources.open_source`` reads (ScanNet export, TUM RGB-D, image folders, MCAP, our synthetic formats).
 ``--poses gt`` takes each frame's ground-truth pose; ``--poses FILE`` takes poses from a TUM trajectory, associated
 by timestamp. RGB-D frames store their depth; monocular frames get triangulated sparse depth.
@@ -40,21 +40,6 @@ def register(subparsers) -> None:
     p.add_argument("--max-dt", type=non_negative_float, default=0.02, help="--poses FILE: max timestamp difference in s (default 0.02)")
     p.add_argument("--overwrite", action="store_true", help="replace --out even if it is not a dm-vo map")
     p.set_defaults(func=run)
-
-
-def open_posed_source(path: str, sequences: list[int] | None = None, intrinsics: str | None = None):
-    """A frame source for ``path``: 7-Scenes layout here, everything else through ``dm_vo.sources.open_source``."""
-    from dm_vo.reloc.sevenscenes import SevenScenesSource, is_sevenscenes
-
-    if not Path(path).exists():
-        raise DmVoError(f"{path}: no such file or folder; check the path")
-    if is_sevenscenes(path):
-        return SevenScenesSource(path, sequences)
-    try:
-        from dm_vo.sources import open_source
-    except ImportError:
-        raise DmVoError(f"{path}: only the 7-Scenes layout is readable in this build (dm_vo.sources.open_source is missing)") from None
-    return open_source(path, intrinsics=intrinsics) if intrinsics else open_source(path)
 
 
 def _tum_pose_lookup(path: str, max_dt: float):
@@ -99,6 +84,7 @@ def run(args: argparse.Namespace) -> int:
     from dm_vo.matchers.auto import choose_matcher
     from dm_vo.reloc.localizer import LocalizerConfig
     from dm_vo.reloc.mapping import MappingConfig, build_map
+    from dm_vo.sources.posed import open_posed_source
 
     from dm_vo.output_guard import check_output
 

@@ -78,27 +78,6 @@ def query_timestamp(path: Path, index: int) -> float:
         return float(index)
 
 
-def _load_config(path: str | None):
-    from dm_vo.reloc.localizer import LocalizerConfig
-
-    if not path:
-        return LocalizerConfig()
-    import yaml
-
-    p = Path(path)
-    if not p.is_file():
-        raise DmVoError(f"{p}: no such config file")
-    try:
-        data = yaml.safe_load(p.read_text()) or {}
-    except yaml.YAMLError as e:
-        raise DmVoError(f"{p}: not valid YAML ({str(e).splitlines()[0]}); fix the file") from None
-    if isinstance(data, dict) and isinstance(data.get("relocalization"), dict):
-        data = data["relocalization"]
-    if not isinstance(data, dict):
-        raise DmVoError(f"{p}: expected a mapping of relocalization options")
-    return LocalizerConfig.from_mapping(data, str(p))
-
-
 def _load_query(path: Path, intrinsics: str | None):
     """Query image (refused above 100 MPix from its header, downscaled above DEFAULT_MAX_IMAGE_SIDE with its
     --intrinsics) and its intrinsics, or None for the map camera's."""
@@ -130,10 +109,12 @@ def run(args: argparse.Namespace) -> int:
     from dm_vo.mapdb import MapReader
     from dm_vo.matchers import create_matcher
     from dm_vo.matchers.auto import choose_matcher
-    from dm_vo.reloc.localizer import Localizer
+    from dm_vo.config_merge import load_config_file
+    from dm_vo.reloc.localizer import Localizer, LocalizerConfig
     from dm_vo.trajectory_io import format_tum_line
 
-    cfg = _load_config(args.config)
+    # a relocalization options file, or a whole dm-vo config (its relocalization: section)
+    cfg = load_config_file(LocalizerConfig(), args.config, section="relocalization", what="relocalization option")
     if args.top_k is not None:
         if args.top_k < 1:
             raise DmVoError(f"--top-k {args.top_k}: must be >= 1")

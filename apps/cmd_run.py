@@ -17,9 +17,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "replaced atomically, anything else only with --overwrite")
     p.add_argument("--overwrite", action="store_true",
                    help="replace --out even when it is not a previous 'dm-vo run' result (never an input, ., ~ or /)")
-    p.add_argument("--matcher", help="auto (the config's default: DeepMatcher on a GPU or a bf16-capable CPU once "
-                   "its weights are validated for VO, else sift; the first output line says which and why), "
-                   "sift, deepmatcher, orb or xfeat")
+    p.add_argument("--matcher", help="auto (the config's default: DeepMatcher where it runs fast, on a GPU or a "
+                   "bf16-capable CPU, and the shipped weights are listed as validated for VO, else sift; the first "
+                   "output line says which and why), sift, deepmatcher, orb or xfeat")
     p.add_argument("--config", help="VO config YAML merged over the defaults (see dm_vo/configs/vo.yaml)")
     p.add_argument("--topic", help="image topic of a log (default: auto-detected)")
     p.add_argument("--depth-topic", help="depth topic of a log (default: auto-detected when present)")

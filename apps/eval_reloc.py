@@ -26,59 +26,8 @@ from pathlib import Path
 from dm_vo.errors import DmVoError
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
-
-
-def _evaluate(name: str, map_frames, held_out, others, matcher, configs, workdir: Path, bar) -> dict:
-    """Build the map from ``map_frames``, answer the query sets with every config; summaries per config."""
-    from dm_vo.mapdb import MapWriter
-    from dm_vo.reloc.benchmark import query_sets, run_queries
-    from dm_vo.reloc.mapping import build_map
-
-    path = workdir / f"{name}.db"
-    with MapWriter(path, meta={"pose_source": "gt"}) as w:
-        build_map(map_frames, w, matcher)
-    queries = query_sets(held_out, map_frames, others)
-    bar.total = (bar.total or 0) + len(queries)
-    bar.refresh()
-    return run_queries(path, queries, matcher, configs, progress=lambda: bar.update(1))
-
-
-def _synthetic(args, matcher, configs, workdir: Path, bar) -> dict:
-    from dm_vo.synth.generate import generate_sequence
-
-    w, h = (int(v) for v in args.size.lower().split("x"))
-    seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
-    answers: dict[str, dict[str, list]] = {"rgbd": {}, "mono": {}}
-    for seed in seeds:
-        opts = dict(textures="procedural", fps=6, clean=not args.effects, motion_blur=0.3 if args.effects else 0.0)
-        frames = generate_sequence(args.frames, size=(w, h), seed=seed, **opts)
-        others = [(f"seed{seed + 100}-{f.index}", f.image) for f in generate_sequence(4, size=(w, h), seed=seed + 100, **opts)]
-        for kind in ("rgbd", "mono"):
-            mapped = frames[0::2] if kind == "rgbd" else [dataclasses.replace(f, depth=None) for f in frames[0::2]]
-            for cfg_name, a in _evaluate(f"synth-{seed}-{kind}", mapped, frames[1::2], others, matcher, configs,
-                                         workdir, bar).items():
-                answers[kind].setdefault(cfg_name, []).extend(a)
-    return {f"synthetic {k}": v for k, v in answers.items()}
-
-
-def _tum(root: Path, matcher, configs, workdir: Path, bar) -> dict:
-    from dm_vo.sources import open_source
-
-    frames = [f for f in open_source(root) if f.gt_pose is not None]
-    half = len(frames) // 2
-    others = [(f"fr2desk-{f.index}", f.image) for f in list(open_source(DATA / "tum_fr2_desk"))[::5]] if (DATA / "tum_fr2_desk").is_dir() else []
-    office = DATA / "tum_fr3_office"
-    if office.is_dir():
-        others += [(f"fr3office-{f.index}", f.image)
-                   for f in list(open_source(office, intrinsics="535.4,539.2,320.1,247.6"))[::4]]
-    return {"TUM fr1 xyz": _evaluate("tum", frames[:half:6], frames[half::6], others, matcher, configs, workdir, bar)}
-
-
-def _sevenscenes(root: Path, matcher, configs, workdir: Path, bar) -> dict:
-    from dm_vo.reloc.sevenscenes import SevenScenesSource
-
-    return {"7-Scenes stairs": _evaluate("7scenes", list(SevenScenesSource(root, [2, 3])),
-                                         list(SevenScenesSource(root, [1, 4])), [], matcher, configs, workdir, bar)}
+# other scenes of the TUM protocol: (name, folder under DATA, intrinsics or None, every n-th frame)
+TUM_OTHER_SCENES = (("fr2desk", "tum_fr2_desk", None, 5), ("fr3office", "tum_fr3_office", "535.4,539.2,320.1,247.6", 4))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -113,7 +62,7 @@ def _run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from dm_vo.matchers import create_matcher
-    from dm_vo.reloc.benchmark import CORRECT, summarize
+    from dm_vo.reloc.benchmark import CORRECT, sevenscenes_protocol, summarize, synthetic_protocol, tum_protocol
     from dm_vo.reloc.localizer import LocalizerConfig
 
     after = LocalizerConfig()
@@ -126,13 +75,26 @@ def _run(args: argparse.Namespace) -> int:
     answers: dict = {}
     with tempfile.TemporaryDirectory(prefix="dmvo-eval-reloc-") as tmp, \
             tqdm(total=0, desc="queries", unit="query", file=sys.stderr) as bar:
+        def progress(added: int) -> None:  # a protocol's query count first, then 0 per query answered
+            if added:
+                bar.total += added
+                bar.refresh()
+            else:
+                bar.update(1)
+
+        work = Path(tmp)
         if args.synthetic:
-            answers.update(_synthetic(args, matcher, configs, Path(tmp), bar))
+            w, h = (int(v) for v in args.size.lower().split("x"))
+            seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
+            answers.update(synthetic_protocol(seeds, args.frames, (w, h), args.effects, matcher, configs, work, progress))
         if args.tum:
-            answers.update(_tum(_data_path(args.tum, DATA / "tum_fr1_xyz", "--tum"), matcher, configs, Path(tmp), bar))
+            others = [(name, DATA / folder, intr, step) for name, folder, intr, step in TUM_OTHER_SCENES
+                      if (DATA / folder).is_dir()]
+            root = _data_path(args.tum, DATA / "tum_fr1_xyz", "--tum")
+            answers.update(tum_protocol(root, matcher, configs, work, others, progress))
         if args.sevenscenes:
             root = _data_path(args.sevenscenes, DATA / "kapture" / "7scenes" / "microsoft" / "stairs", "--sevenscenes")
-            answers.update(_sevenscenes(root, matcher, configs, Path(tmp), bar))
+            answers.update(sevenscenes_protocol(root, matcher, configs, work, progress))
     results: dict = {"matcher": after.matcher, "correct_within": list(CORRECT), "protocols": {}}
     for proto, per_cfg in answers.items():
         results["protocols"][proto] = {cfg: summarize(a) for cfg, a in per_cfg.items()}
@@ -149,28 +111,26 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _print(results: dict) -> None:
-    from rich.console import Console
-    from rich.table import Table
+    from apps.text_table import markdown_table
 
     fmt = lambda v, spec: "-" if v is None else format(v, spec)  # noqa: E731
-    console = Console(width=150)
+    columns = ("set", "queries", "loc. before", "wrong before", "prec. before", "recall before", "loc. after",
+               "wrong after", "prec. after", "recall after", "R@5cm after", "median t cm", "s/query")
     blocks = [(p, r) for p, r in results["protocols"].items()] + [("all protocols", results["all"])]
     for proto, per_cfg in blocks:
-        table = Table(title=f"{proto} ({results['matcher']}); correct = within 25 cm and 5 deg")
-        for col in ("set", "queries", "loc. before", "wrong before", "prec. before", "recall before",
-                    "loc. after", "wrong after", "prec. after", "recall after", "R@5cm after", "median t cm", "s/query"):
-            table.add_column(col)
         b, a = per_cfg["before"]["sets"], per_cfg["after"]["sets"]
+        rows = []
         for name in a:
             rb, ra = b[name], a[name]
-            table.add_row(name, str(ra["queries"]), str(rb["localized"]), str(rb["wrong"]), fmt(rb["precision"], ".3f"),
-                          fmt(rb["recall"], ".3f"), str(ra["localized"]), str(ra["wrong"]), fmt(ra["precision"], ".3f"),
-                          fmt(ra["recall"], ".3f"), fmt(ra["recall_fine"], ".3f"), fmt(ra["median_t_cm"], ".2f"),
-                          fmt(ra["seconds_per_query"], ".2f"))
-        console.print(table)
+            rows.append((name, ra["queries"], rb["localized"], rb["wrong"], fmt(rb["precision"], ".3f"),
+                         fmt(rb["recall"], ".3f"), ra["localized"], ra["wrong"], fmt(ra["precision"], ".3f"),
+                         fmt(ra["recall"], ".3f"), fmt(ra["recall_fine"], ".3f"), fmt(ra["median_t_cm"], ".2f"),
+                         fmt(ra["seconds_per_query"], ".2f")))
+        title = f"{proto} ({results['matcher']}); correct = within 25 cm and 5 deg"
+        print(markdown_table(columns, rows, title, left=("set",)) + "\n")
     bins = ", ".join(f"[{c['confidence'][0]:g},{c['confidence'][1]:g}): {c['localized']} localized, precision "
                      f"{fmt(c['precision'], '.3f')}" for c in results["all"]["after"]["confidence_bins"])
-    console.print(f"after, by confidence: {bins}")
+    print(f"after, by confidence: {bins}")
 
 
 if __name__ == "__main__":

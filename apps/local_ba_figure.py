@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import argparse
 
-from dm_vo.frontend import Frontend
 from dm_vo.local_ba import LocalBAConfig
 from dm_vo.matchers import create_matcher
 from dm_vo.synth.generate import generate_sequence
+from dm_vo.tracking.frontend import Frontend
 from dm_vo.viz.local_ba_plot import plot_window
 
 
@@ -37,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     # The VO map frame is the first keyframe's camera: ground truth moved into it.
     import numpy as np
 
-    from dm_vo.transforms import invert_pose
+    from dm_vo.geometry.transforms import invert_pose
 
     g0 = invert_pose(gt_of_kf[min(gt_of_kf)])
     gt = {k: g0 @ g for k, g in gt_of_kf.items() if g is not None}

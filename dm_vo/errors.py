@@ -8,9 +8,3 @@ class DmVoError(Exception):
     """
 
     exit_code = 1
-
-
-class NotLocalizedError(DmVoError):
-    """Relocalization ran correctly but found no trustworthy pose (exit code 2)."""
-
-    exit_code = 2

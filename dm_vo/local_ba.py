@@ -19,11 +19,12 @@ keyframes), makes one landmark per track and solves, with Levenberg-Marquardt:
 Landmarks start from depth (an observation with valid depth, back-projected with the current pose) or from two-view
 triangulation (``dm_vo.geometry.triangulate``) with the current poses: of a few such candidates per track, the one
 that most observations agree with. Observations reprojecting worse than ``init_gate_px`` at the start are left out
-(gross outliers: a robust kernel only bounds their pull); after each solve the gate is tightened (/2.5, down to
-``outlier_px``) against the solution and the window is solved again from it, the kernel width shrinking with the
+(gross outliers: a robust kernel only bounds their pull); after each solve the gate is tightened (/``gate_shrink``, down
+to ``outlier_px``) against the solution and the window is solved again from it, the kernel width shrinking with the
 gate (``kernel_k`` x gate / ``outlier_px``: graduated, so a badly started keyframe is pulled in, not written off).
-The result gives the refined window poses, the refined landmarks, and, for the pose graph, the relative poses of
-consecutive keyframes with the number of landmarks they share.
+The result gives the refined window poses, the refined landmarks (which ``dm_vo.tracking.local_map`` tracks the
+frames between keyframes against), and, for the pose graph, the relative poses of consecutive keyframes with the
+number of landmarks they share.
 """
 
 from __future__ import annotations
@@ -34,12 +35,12 @@ from typing import ClassVar
 import gtsam
 import numpy as np
 
-from dm_vo.config_merge import NON_NEGATIVE, POSITIVE, at_least, one_of
+from dm_vo.config_merge import NON_NEGATIVE, POSITIVE, above, at_least, one_of
 from dm_vo.geometry.scale import depth_at
+from dm_vo.geometry.transforms import invert_pose
 from dm_vo.geometry.triangulate import triangulate
 from dm_vo.geometry.two_view import normalize_points
 from dm_vo.tracks import build_tracks
-from dm_vo.transforms import invert_pose
 from dm_vo.types import Intrinsics
 
 
@@ -48,6 +49,7 @@ class LocalBAConfig:
     """Sliding-window bundle adjustment (``configs/vo.yaml`` section ``local_ba``)."""
 
     enabled: bool = False
+    monocular: bool = True  # on in monocular runs even when not enabled (measured: 2.1 % -> 0.7 % of the path)
     window: int = 8  # newest keyframes optimised (older ones that see their landmarks are held fixed)
     cell_px: float = 2.0  # track grid cell (pixels)
     merge_px: float = 1.5  # keypoints of one image closer than this are one observation (detector-free jitter)
@@ -60,6 +62,7 @@ class LocalBAConfig:
     min_tri_angle_deg: float = 1.0  # monocular landmark initialisation
     init_gate_px: float = 15.0  # observations reprojecting worse than this at the start are left out
     outlier_px: float = 3.0  # the last gate: observations reprojecting worse than this are left out of the final solve
+    gate_shrink: float = 2.5  # the gate is divided by this after each solve, down to outlier_px (one solve per step)
     max_iters: int = 10  # Levenberg-Marquardt iterations per solve
     rel_error_tol: float = 1e-3  # ... which stops once the cost falls by less than this fraction
     min_observations: int = 30  # a window keyframe with fewer observations is held fixed
@@ -68,14 +71,28 @@ class LocalBAConfig:
     weak_prior_sigma_rot: float = 0.1  # rad, prior on the optimised poses at their current estimate
     weak_prior_sigma_trans: float = 0.5  # map units
     edge_sigma_scale: float = 0.5  # pose-graph edges from the BA: sigmas_from_inliers(shared landmarks) x this
+    mono_edge_sigma_scale: float = 0.2  # ... in monocular runs (their pairwise edges carry the two-view scale drift)
+    # Tracking frames against the window's landmarks (dm_vo.tracking.local_map), when the BA is enabled.
+    track_local_map: bool = True
+    track_with_structure: bool = True  # matches without a landmark keep the keyframe's own structure point
+    track_min_landmarks: int = 30  # fewer matches with a landmark: the keyframe-structure pose is kept
+    track_assoc_px: float = 1.5  # a matched keyframe keypoint takes the landmark observed within this distance
+    track_reproj_px: float = 1.0  # PnP RANSAC inlier threshold and final gate
+    track_sigma_px: float = 1.0  # motion-only refinement: projection noise
+    track_kernel_k: float = 1.0  # ... Cauchy kernel width (sigma units)
+    track_max_iters: int = 10  # ... Levenberg-Marquardt iterations (0: PnP's own LM pose)
 
     RANGES: ClassVar[dict] = {  # checked by dm_vo.config_merge.merge_config
         "window": at_least(2), "cell_px": POSITIVE, "merge_px": NON_NEGATIVE, "min_views": at_least(2),
         "max_landmarks": at_least(1), "kernel": one_of("cauchy", "huber"), "kernel_k": POSITIVE, "sigma_px": POSITIVE,
         "depth_sigma": POSITIVE, "min_tri_angle_deg": NON_NEGATIVE, "init_gate_px": POSITIVE, "outlier_px": POSITIVE,
+        "gate_shrink": above(1.0),
         "max_iters": at_least(1), "rel_error_tol": POSITIVE, "min_observations": at_least(3),
         "fixed_sigma": POSITIVE, "scale_sigma": POSITIVE,
         "weak_prior_sigma_rot": POSITIVE, "weak_prior_sigma_trans": POSITIVE, "edge_sigma_scale": POSITIVE,
+        "mono_edge_sigma_scale": POSITIVE, "track_min_landmarks": at_least(4), "track_assoc_px": NON_NEGATIVE,
+        "track_reproj_px": POSITIVE,
+        "track_sigma_px": POSITIVE, "track_kernel_k": POSITIVE, "track_max_iters": NON_NEGATIVE,
     }
 
 
@@ -246,7 +263,7 @@ class LocalBA:
         # Re-gate against the solution, tightening geometrically down to outlier_px, and solve again.
         gate = cfg.init_gate_px
         while gate > cfg.outlier_px:
-            gate = max(gate / 2.5, cfg.outlier_px)
+            gate = max(gate / cfg.gate_shrink, cfg.outlier_px)
             err = np.linalg.norm(project(est, X1[trk], img, self._intr) - uvu, axis=1)
             nxt = self._enough(use & (err <= gate), trk, z, len(X1))
             if np.array_equal(nxt, use) and gate > cfg.outlier_px:

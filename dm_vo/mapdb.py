@@ -33,6 +33,7 @@ import cv2
 import numpy as np
 
 from dm_vo.atomic import make_temp
+from dm_vo.depth_codec import decode_depth_png, encode_depth_png
 from dm_vo.errors import DmVoError
 from dm_vo.types import Intrinsics
 
@@ -71,22 +72,6 @@ class Keyframe:
     depth: np.ndarray | None  # float32 metres
     descriptor: np.ndarray | None
     name: str = ""
-
-
-def encode_depth_png(depth_m: np.ndarray) -> bytes:
-    mm = np.clip(np.nan_to_num(depth_m) * 1000.0 + 0.5, 0, 65535).astype(np.uint16)
-    ok, buf = cv2.imencode(".png", mm)
-    if not ok:
-        raise DmVoError("map.db: could not encode a depth map as PNG")
-    return buf.tobytes()
-
-
-def decode_depth_png(data: bytes) -> np.ndarray:
-    """uint16 PNG (millimetres) -> float32 metres; DmVoError when the bytes are not such a PNG."""
-    mm = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if isinstance(data, bytes) and data else None
-    if mm is None or mm.ndim != 2 or mm.dtype != np.uint16:
-        raise DmVoError("map.db: a depth map is not a 16-bit single-channel PNG; the map is corrupt, rebuild it")
-    return mm.astype(np.float32) / 1000.0
 
 
 DIST_COUNTS = (4, 5, 8, 12, 14)  # OpenCV distortion model sizes
@@ -163,7 +148,7 @@ class MapWriter:
                 intrinsics.width, intrinsics.height,
                 None if intrinsics.dist is None else json.dumps(list(intrinsics.dist)),
                 jpg.tobytes(),
-                None if depth is None else encode_depth_png(depth),
+                None if depth is None else encode_depth_png(depth, "map.db"),
                 None if descriptor is None else np.asarray(descriptor, np.float32).tobytes(),
                 name,
             ),
@@ -191,7 +176,7 @@ class MapWriter:
         image = cv2.imdecode(np.frombuffer(row[0], np.uint8), cv2.IMREAD_UNCHANGED)
         if image is None:
             return None
-        depth = None if row[1] is None else decode_depth_png(row[1])
+        depth = None if row[1] is None else decode_depth_png(row[1], "map.db")
         pts = self._db.execute("SELECT u, v, depth FROM keyframe_points WHERE keyframe_id=?", (int(kf_id),)).fetchall()
         a = np.asarray(pts, np.float64).reshape(-1, 3)
         return image, depth, a[:, :2], a[:, 2]

@@ -13,8 +13,8 @@ import numpy as np
 
 from dm_vo.atomic import write_text_atomic
 from dm_vo.errors import DmVoError
+from dm_vo.geometry.transforms import make_pose, quat_to_rot, rot_to_quat
 from dm_vo.text_files import read_text_lines
-from dm_vo.transforms import make_pose, quat_to_rot, rot_to_quat
 
 
 @dataclass

@@ -26,12 +26,6 @@ class Intrinsics:
     def K(self) -> np.ndarray:
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
-    @classmethod
-    def from_K(cls, K: np.ndarray, width: int, height: int, dist=None) -> "Intrinsics":
-        K = np.asarray(K, dtype=float)
-        d = None if dist is None or not np.any(np.asarray(dist)) else tuple(float(v) for v in np.ravel(dist))
-        return cls(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), int(width), int(height), d)
-
     def scaled(self, width: int, height: int) -> "Intrinsics":
         """Intrinsics of the same camera resized to ``width`` x ``height`` (pixel-centre convention)."""
         sx, sy = width / self.width, height / self.height

@@ -9,6 +9,10 @@ evaluation (an ATE that cannot be computed is ``null`` with a line in ``warnings
 frames without usable depth and untracked frames with their reasons. Frames above ``max_image_side`` are
 downscaled (``dm_vo.frame_checks``).
 
+The frontend gets its sinks through its constructor: map.db is its keyframe store (``MapKeyframeStore`` writes
+each keyframe and reads old ones back for relocalization), the recording, progress bar and untracked-frame log
+are ``FrameObserver``s, and ``finish()`` returns the ``FrontendReport`` the outputs are written from.
+
 Configuration: ``VOConfig`` holds the defaults; ``load_vo_config`` merges a YAML file (``dm_vo/configs/vo.yaml``
 documents every key) over them and rejects unknown keys.
 """
@@ -23,25 +27,29 @@ import time
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar, Iterable
+from typing import Any, ClassVar, Iterable, Iterator
 
 import numpy as np
-import yaml
 
 from dm_vo.atomic import atomic_dir
-from dm_vo.config_merge import NON_NEGATIVE, between, merge_config
+from dm_vo.config_merge import NON_NEGATIVE, between, merge_config, read_yaml_mapping
 from dm_vo.errors import DmVoError
 from dm_vo.frame_checks import DEFAULT_MAX_IMAGE_SIDE, FrameSizeGuard
-from dm_vo.frontend import Frontend, FrontendConfig, StoredKeyframe, VOTrajectory
 from dm_vo.geometry.pnp import PnPConfig
+from dm_vo.geometry.transforms import invert_pose
 from dm_vo.geometry.two_view import TwoViewConfig
 from dm_vo.graph import GraphConfig
 from dm_vo.local_ba import LocalBAConfig
 from dm_vo.mapdb import MapWriter
 from dm_vo.matchers import Matcher, create_matcher
 from dm_vo.matchers.auto import choose_matcher
+from dm_vo.reloc.descriptor import DESCRIPTOR_KIND, global_descriptor
+from dm_vo.tracking.config import FrontendConfig
+from dm_vo.tracking.frontend import Frontend
+from dm_vo.tracking.keyframe_store import MapKeyframeStore
+from dm_vo.tracking.results import FrameObserver, FrameResult, FrontendReport, VOTrajectory
+from dm_vo.tracking.timing import Timings
 from dm_vo.trajectory_io import Trajectory, write_tum
-from dm_vo.transforms import invert_pose
 from dm_vo.types import Frame
 from dm_vo.viz.plots import plot_trajectories
 from dm_vo.viz.rerun_log import RerunConfig, RerunLogger
@@ -95,40 +103,11 @@ def load_vo_config(
     names where they came from in error messages)."""
     cfg = VOConfig()
     if path is not None:
-        p = Path(path)
-        if not p.is_file():
-            raise DmVoError(f"{p}: no such config file; see dm_vo/configs/vo.yaml (installed with dm-vo) for the format")
-        try:
-            data = yaml.safe_load(p.read_text()) or {}
-        except yaml.YAMLError as e:
-            line = getattr(getattr(e, "problem_mark", None), "line", None)
-            raise DmVoError(f"{p}: invalid YAML{'' if line is None else f' near line {line + 1}'}; fix the syntax") from None
-        except UnicodeDecodeError:
-            raise DmVoError(f"{p}: not a text file (invalid UTF-8); give a YAML config file") from None
-        except OSError as e:
-            raise DmVoError(f"{p}: cannot read ({e.strerror or e.__class__.__name__}); check permissions") from None
-        cfg = merge_config(cfg, data, str(p))
+        data = read_yaml_mapping(path, "see dm_vo/configs/vo.yaml (installed with dm-vo) for the format")
+        cfg = merge_config(cfg, data, str(path))
     if overrides:
         cfg = merge_config(cfg, overrides, overrides_from)
     return cfg
-
-
-class MapKeyframeStore:
-    """The frontend's relocalization store backed by the map.db being written: keyframes are read back from it
-    (``run_sequence`` writes every keyframe event), so old keyframes cost no RAM."""
-
-    def __init__(self, writer: MapWriter):
-        self.writer = writer
-
-    def put(self, kf_id: int, kf: StoredKeyframe) -> None:
-        pass  # run_sequence writes the keyframe (with its points) when the frontend reports it
-
-    def get(self, kf_id: int) -> StoredKeyframe | None:
-        got = self.writer.read_keyframe(kf_id)
-        if got is None:
-            return None
-        image, depth, uv, z = got
-        return StoredKeyframe(image, depth, uv if len(z) else None, z if len(z) else None)
 
 
 def config_to_dict(cfg: VOConfig) -> dict:
@@ -182,14 +161,14 @@ def _evaluate(traj: VOTrajectory, mono: bool, warnings: list[str]) -> tuple[dict
         return None, None
 
 
-def _nothing_tracked(where: str, n: int, frontend: Frontend, untracked: Counter) -> str:
+def _nothing_tracked(where: str, n: int, report: FrontendReport, untracked: Counter) -> str:
     """The one-line error of a run that tracked no frame: what happened to the frames, and what to try."""
-    s = frontend.stats
+    s = report.stats
     waiting = sum(c for r, c in untracked.items() if r.startswith("monocular initialisation"))
     what = (f"{s['skipped']} blank/blurred, {s['lost_frames']} lost, {waiting} waiting for monocular initialisation "
             f"of {n} frames")
     if s["invalid_depth_frames"]:
-        what += f"; {s['invalid_depth_frames']} without usable depth, {frontend.first_depth_problem}"
+        what += f"; {s['invalid_depth_frames']} without usable depth, {report.first_depth_problem}"
     todo = "check the images, the intrinsics and that the camera moves"
     if waiting:
         todo = ("the monocular initialisation saw too little parallax: give a longer sequence or lower "
@@ -223,12 +202,107 @@ def _check_frame(frame: Frame, prev: Frame | None, where: str) -> None:
         )
 
 
-def _progress(total: int | None, enabled: bool):
-    if not enabled:
-        return None
-    from tqdm import tqdm
+class _Untracked(FrameObserver):
+    """Why each frame was not tracked (frame index -> reason; pending ones may be resolved later)."""
 
-    return tqdm(total=total, unit="frame", desc="dm-vo run", dynamic_ncols=True, leave=True)
+    def __init__(self) -> None:
+        self.reasons: dict[int, str] = {}
+
+    def on_frame(self, frame: Frame, result: FrameResult) -> None:
+        if result.status in ("lost", "skipped", "pending"):
+            self.reasons[frame.index] = result.reason or result.status
+
+
+class _Recorder(FrameObserver):
+    """Logs every frame and keyframe to the rerun recording (ground truth relative to the first known pose)."""
+
+    def __init__(self, rec: RerunLogger, timings: Timings):
+        self.rec = rec
+        self.timings = timings
+        self._gt0_inv: np.ndarray | None = None
+
+    def on_frame(self, frame: Frame, result: FrameResult) -> None:
+        with self.timings.timed("rerun"):
+            for ev in result.keyframes:
+                self.rec.log_keyframe(ev.kf_id, ev.pose)
+            gt = None
+            if frame.gt_pose is not None:
+                self._gt0_inv = invert_pose(frame.gt_pose) if self._gt0_inv is None else self._gt0_inv
+                gt = self._gt0_inv @ frame.gt_pose
+            r = result
+            kp = r.matches.kpts1[r.inliers] if r.matches is not None and r.inliers is not None else None
+            self.rec.log_frame(frame.index, frame.timestamp, frame.image, frame.intrinsics, r.pose, r.status, kp,
+                               r.reason, gt)
+
+
+class _Progress(FrameObserver):
+    """The tqdm progress bar: frames, fps, keyframes and lost frames so far."""
+
+    def __init__(self, total: int | None):
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=total, unit="frame", desc="dm-vo run", dynamic_ncols=True, leave=True)
+        self.t0 = time.perf_counter()
+        self.n = self.keyframes = self.lost = 0
+
+    def on_frame(self, frame: Frame, result: FrameResult) -> None:
+        self.n += 1
+        self.keyframes += len(result.keyframes)
+        self.lost += result.status == "lost"
+        self.bar.update(1)
+        el = time.perf_counter() - self.t0
+        self.bar.set_postfix(fps=f"{self.n / max(el, 1e-9):.1f}", kf=self.keyframes, lost=self.lost, refresh=False)
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def vo_matcher(matcher: Matcher | str | None, cfg: VOConfig) -> Matcher:
+    """The matcher of a VO run: ``matcher`` itself, or the one it names (None: the config's; ``auto`` chooses,
+    ``.choice`` says why) with VO's option defaults under the config's ``matcher_options``."""
+    if matcher is not None and not isinstance(matcher, str):
+        return matcher
+    choice = choose_matcher(matcher or cfg.matcher)
+    name = choice.name
+    m = create_matcher(name, **{**choice.options, **VO_MATCHER_DEFAULTS.get(name, {}), **cfg.matcher_options})
+    m.choice = choice
+    return m
+
+
+def _as_config(config: VOConfig | dict | str | os.PathLike | None) -> VOConfig:
+    if isinstance(config, VOConfig):
+        return config
+    if isinstance(config, dict):
+        return load_vo_config(None, config)
+    return load_vo_config(config)
+
+
+def _length(source: Iterable[Frame], max_frames: int) -> int | None:
+    """How many frames the run will see, if the source says (for the progress bar)."""
+    total = None
+    if hasattr(source, "length_hint"):
+        total = source.length_hint()
+    elif hasattr(source, "__len__"):
+        total = len(source)
+    return min(total, max_frames) if max_frames and total else total
+
+
+def _frames(source: Iterable[Frame], max_frames: int, where: str, size_guard: FrameSizeGuard,
+            timings: Timings) -> Iterator[Frame]:
+    """The source's frames (at most ``max_frames``, 0: all), checked and size-limited; the time spent pulling
+    them goes to ``timings["decode"]``."""
+    it = iter(source)
+    prev: Frame | None = None
+    n = 0
+    while not max_frames or n < max_frames:
+        with timings.timed("decode"):
+            frame = next(it, None)
+        if frame is None:
+            return
+        _check_frame(frame, prev, where)
+        n += 1
+        frame = prev = size_guard(frame)  # the full-size frame is not kept
+        yield frame
 
 
 def run_sequence(
@@ -239,133 +313,66 @@ def run_sequence(
     rerun: str | bool | None = None,
     progress: bool = True,
     loop_detector: Any = None,
+    observers: Iterable[FrameObserver] = (),
 ) -> dict:
     """Run VO over ``source`` (a FrameSource or any iterable of Frames) and write the outputs into ``out_dir``.
 
     ``rerun``: also stream the recording to a viewer (True: the default local viewer, a URL, or "spawn").
-    Returns the summary (also written as summary.json).
+    ``observers``: more ``FrameObserver``s of the frontend (e.g. a benchmark's). Returns the summary (also
+    written as summary.json); its ``seconds`` include ``map`` (map.db) and ``rerun`` (recording) writes.
     """
-    if isinstance(config, VOConfig):
-        cfg = config
-    elif isinstance(config, dict):
-        cfg = load_vo_config(None, config)
-    else:
-        cfg = load_vo_config(config)
-    if matcher is None or isinstance(matcher, str):
-        choice = choose_matcher(matcher or cfg.matcher)
-        name = choice.name
-        matcher = create_matcher(name, **{**choice.options, **VO_MATCHER_DEFAULTS.get(name, {}), **cfg.matcher_options})
-        matcher.choice = choice
+    cfg = _as_config(config)
+    matcher = vo_matcher(matcher, cfg)
     where = str(getattr(source, "path", "") or "frames")
     if loop_detector is None and cfg.loop_closure.enabled:
-        from dm_vo.reloc.loop_closure import LoopConfig, LoopDetector
+        from dm_vo.reloc.loop_closure import LoopConfig, RetrievalLoopDetector
 
-        loop_detector = LoopDetector(matcher, LoopConfig.from_mapping(cfg.loop_closure.options, "loop_closure.options"))
-    total = None
-    if hasattr(source, "length_hint"):
-        total = source.length_hint()
-    elif hasattr(source, "__len__"):
-        total = len(source)
-    if cfg.max_frames and total:
-        total = min(total, cfg.max_frames)
-
-    descriptor_fn = None
+        loop_detector = RetrievalLoopDetector(matcher, LoopConfig.from_mapping(cfg.loop_closure.options,
+                                                                               "loop_closure.options"))
     meta = {"pose_source": "vo", "matcher": getattr(matcher, "name", type(matcher).__name__), "source": where}
     if cfg.map.descriptors:
-        try:
-            from dm_vo.reloc.descriptor import DESCRIPTOR_KIND, global_descriptor
-
-            descriptor_fn = global_descriptor
-            meta["descriptor_kind"] = DESCRIPTOR_KIND
-        except ImportError:  # relocalization package absent: NULL descriptors
-            descriptor_fn = None
-
+        meta["descriptor_kind"] = DESCRIPTOR_KIND
     warnings: list[str] = []
     size_guard = FrameSizeGuard(cfg.max_image_side, where, warnings.append)
-    frontend = Frontend(matcher, cfg.frontend, cfg.two_view, cfg.pnp, cfg.graph, loop_detector, local_ba=cfg.local_ba)
-    not_tracked: dict[int, str] = {}  # frame index -> why it was not tracked (pending ones may be resolved later)
-    t_decode = 0.0
+    io = Timings(("decode", "map", "rerun"))  # outside the frontend: reading frames, map.db, the recording
+    untracked = _Untracked()
     t_start = time.perf_counter()
     with atomic_dir(out_dir, command="run") as tmp:  # marked: a later run may replace it
-        rec = RerunLogger(tmp / "recording.rrd", rerun, cfg.rerun) if cfg.rerun.enabled else None
-        bar = _progress(total, progress)
+        rec = bar = None
         try:
-            with MapWriter(tmp / "map.db", meta=meta, jpeg_quality=cfg.map.jpeg_quality) as mapw:
-                frontend.keyframe_store = MapKeyframeStore(mapw)
-                it = iter(source)
-                prev: Frame | None = None
-                gt0_inv: np.ndarray | None = None
+            with io.timed("rerun"):
+                rec = RerunLogger(tmp / "recording.rrd", rerun, cfg.rerun) if cfg.rerun.enabled else None
+            bar = _Progress(_length(source, cfg.max_frames)) if progress else None
+            with io.timed("map"):
+                mapw = MapWriter(tmp / "map.db", meta=meta, jpeg_quality=cfg.map.jpeg_quality)
+            with mapw:
+                store = MapKeyframeStore(mapw, global_descriptor if cfg.map.descriptors else None, io)
+                frontend = Frontend(matcher, cfg.frontend, cfg.two_view, cfg.pnp, cfg.graph, loop_detector, store,
+                                    cfg.local_ba, [untracked, rec and _Recorder(rec, io), bar, *observers])
                 n = 0
-                while True:
-                    if cfg.max_frames and n >= cfg.max_frames:
-                        break
-                    t = time.perf_counter()
-                    try:
-                        frame = next(it)
-                    except StopIteration:
-                        break
-                    t_decode += time.perf_counter() - t
-                    _check_frame(frame, prev, where)
+                for frame in _frames(source, cfg.max_frames, where, size_guard, io):
                     n += 1
-                    frame = prev = size_guard(frame)  # the full-size frame is not kept
-                    res = frontend.process(frame)
-                    if res.status in ("lost", "skipped", "pending"):
-                        not_tracked[frame.index] = res.reason or res.status
-                    for ev in res.keyframes:
-                        desc = None
-                        if descriptor_fn is not None:  # the frontend's own (relocalization) descriptor when it has one
-                            desc = ev.descriptor if ev.descriptor is not None else descriptor_fn(ev.frame.image)
-                        mapw.add_keyframe(ev.kf_id, ev.frame.timestamp, ev.pose, ev.frame.intrinsics, ev.frame.image,
-                                          ev.frame.depth if not frontend.mono else None, desc, ev.frame.name)
-                        if ev.points_uv is not None and len(ev.points_uv):
-                            mapw.add_points(ev.kf_id, ev.points_uv, ev.points_depth)
-                            if loop_detector is not None and hasattr(loop_detector, "add_points"):
-                                try:
-                                    loop_detector.add_points(ev.kf_id, ev.points_uv, ev.points_depth)
-                                except KeyError:
-                                    pass
-                        if rec is not None:
-                            rec.log_keyframe(ev.kf_id, ev.pose)
-                    if rec is not None:
-                        gt = None
-                        if frame.gt_pose is not None:
-                            gt0_inv = invert_pose(frame.gt_pose) if gt0_inv is None else gt0_inv
-                            gt = gt0_inv @ frame.gt_pose
-                        kp = res.matches.kpts1[res.inliers] if res.matches is not None and res.inliers is not None else None
-                        rec.log_frame(frame.index, frame.timestamp, frame.image, frame.intrinsics, res.pose, res.status,
-                                      kp, res.reason, gt)
-                    if bar is not None:
-                        bar.update(1)
-                        el = time.perf_counter() - t_start
-                        bar.set_postfix(fps=f"{n / max(el, 1e-9):.1f}", kf=len(frontend.graph),
-                                        lost=frontend.stats["lost_frames"], refresh=False)
+                    frontend.process(frame)
                 if n == 0:
                     raise DmVoError(f"{where}: the source yielded no frames; check the path and topic")
-                traj = frontend.finish()
-                untracked = _untracked(not_tracked, traj)
+                report = frontend.finish()
+                traj = report.trajectory
+                reasons = _untracked(untracked.reasons, traj)
                 if len(traj.poses) == 0:
-                    raise DmVoError(_nothing_tracked(where, n, frontend, untracked))
-                for kid, pose in zip(traj.kf_ids, traj.kf_poses):
-                    mapw.update_pose(kid, pose)
-                mapw.set_meta("keyframes", len(traj.kf_ids))
-                mapw.set_meta("monocular", int(bool(frontend.mono)))
+                    raise DmVoError(_nothing_tracked(where, n, report, reasons))
+                with io.timed("map"):
+                    for kid, pose in zip(traj.kf_ids, traj.kf_poses):
+                        mapw.update_pose(kid, pose)
+                    mapw.set_meta("keyframes", len(traj.kf_ids))
+                    mapw.set_meta("monocular", int(report.mono))
+                    mapw.close()
             elapsed = time.perf_counter() - t_start
-            write_tum(tmp / "trajectory.tum", Trajectory(traj.timestamps, traj.poses))
-            write_tum(tmp / "keyframes.tum", Trajectory(traj.kf_timestamps, traj.kf_poses))
-            ate, gt_vo = _evaluate(traj, bool(frontend.mono), warnings)
-            if rec is not None:
-                rec.log_final(traj.poses[:, :3, 3], traj.kf_poses[:, :3, 3], gt_vo)
-            # The VO frame is the first camera's (OpenCV: y down), so the top view is x-z.
-            title = f"{Path(where).name}: {len(traj.poses)} tracked frames"
-            if ate is not None:
-                title += f", ATE {ate['alignment']} {ate['rmse'] * 100:.2f} cm"
-            plot_trajectories(tmp / "trajectory.png", gt_vo, traj.poses[:, :3, 3], title=title, up_axis=1)
-            warnings = frontend.warnings + warnings
-            summary = _summary(frontend, traj, n, elapsed, t_decode, matcher, where, ate, cfg)
+            ate = _write_results(tmp, where, report, rec, warnings)
+            summary = _summary(report, n, elapsed, io, matcher, where, ate, cfg)
             summary["untracked_frames"] = n - len(traj.poses)
-            summary["untracked_reasons"] = dict(untracked.most_common())
+            summary["untracked_reasons"] = dict(reasons.most_common())
             summary["downscaled_frames"] = size_guard.downscaled
-            summary["warnings"] = warnings
+            summary["warnings"] = warnings = report.warnings + warnings
             for w in warnings:
                 log.warning("%s: warning: %s", where, w)
             (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -377,20 +384,37 @@ def run_sequence(
     return summary
 
 
-def _summary(frontend: Frontend, traj: VOTrajectory, n: int, elapsed: float, t_decode: float, matcher, where: str,
-             ate: dict | None, cfg: VOConfig) -> dict:
-    s = frontend.stats
-    tm = dict(frontend.timings)
-    tm["decode"] = t_decode
+def _write_results(tmp: Path, where: str, report: FrontendReport, rec: RerunLogger | None,
+                   warnings: list[str]) -> dict | None:
+    """trajectory.tum, keyframes.tum, the plot and the recording's final paths; the ATE (None: no ground truth
+    or not computable, then ``warnings`` says why)."""
+    traj = report.trajectory
+    write_tum(tmp / "trajectory.tum", Trajectory(traj.timestamps, traj.poses))
+    write_tum(tmp / "keyframes.tum", Trajectory(traj.kf_timestamps, traj.kf_poses))
+    ate, gt_vo = _evaluate(traj, report.mono, warnings)
+    if rec is not None:
+        rec.log_final(traj.poses[:, :3, 3], traj.kf_poses[:, :3, 3], gt_vo)
+    # The VO frame is the first camera's (OpenCV: y down), so the top view is x-z.
+    title = f"{Path(where).name}: {len(traj.poses)} tracked frames"
+    if ate is not None:
+        title += f", ATE {ate['alignment']} {ate['rmse'] * 100:.2f} cm"
+    plot_trajectories(tmp / "trajectory.png", gt_vo, traj.poses[:, :3, 3], title=title, up_axis=1)
+    return ate
+
+
+def _summary(report: FrontendReport, n: int, elapsed: float, io: Timings, matcher, where: str, ate: dict | None,
+             cfg: VOConfig) -> dict:
+    s, traj = report.stats, report.trajectory
+    tm = {**report.timings, **io}
     tm["total"] = elapsed
-    timed = ("decode", "matcher", "geometry", "graph", "local_ba")  # local_ba: only when enabled
+    timed = ("decode", "matcher", "geometry", "graph", "local_ba", "map", "rerun")  # local_ba: only when enabled
     tm["other"] = max(elapsed - sum(tm.get(k, 0.0) for k in timed), 0.0)
     return {
         "source": where,
         "matcher": getattr(matcher, "name", type(matcher).__name__),
         "matcher_choice": choice.to_json() if (choice := getattr(matcher, "choice", None)) is not None else None,
         "matcher_info": matcher.run_info() if hasattr(matcher, "run_info") else None,  # e.g. the input size used
-        "mode": "monocular" if frontend.mono else "rgbd",
+        "mode": "monocular" if report.mono else "rgbd",
         "frames": n,
         "tracked_frames": len(traj.poses),
         "keyframes": len(traj.kf_ids),
@@ -409,6 +433,7 @@ def _summary(frontend: Frontend, traj: VOTrajectory, n: int, elapsed: float, t_d
         "seconds": {k: round(v, 4) for k, v in tm.items()},
         "ate": ate,
         "graph": {"nodes": len(traj.kf_ids), "robust": cfg.graph.robust, "loop_kernel": cfg.graph.loop_robust,
-                  "rejected_loops": int(getattr(frontend.graph, "rejected_loops", 0))},
-        "local_ba": {"enabled": frontend.local_ba is not None, "runs": s.get("local_ba_runs", 0)},
+                  "rejected_loops": int(getattr(report.graph, "rejected_loops", 0))},
+        "local_ba": {"enabled": report.local_ba, "runs": s.get("local_ba_runs", 0),
+                     "local_map_tracked": s.get("local_map_tracked", 0)},  # frames posed from the window's landmarks
     }

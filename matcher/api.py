@@ -207,8 +207,9 @@ def load_model(
     """Build a DeepMatcher for inference.
 
     preset: a name in matcher/presets/ or a YAML path; None = the best shipped model (manifest "default_preset").
-    weights: "default" = the weights shipped for the preset (random, with a warning, until some ship);
-             a checkpoint path; None = random initialisation. The checkpoint's preset must match ``preset``.
+    weights: "default" = the weights shipped for the preset (matcher/weights/manifest.json; a preset without
+             shipped weights gets random ones, with a warning); a checkpoint path; None = random initialisation.
+             The checkpoint's preset must match ``preset``.
     precision: "auto" (CPU: bf16 autocast only if it is measured faster here; CUDA: bf16, else fp16), "fp32",
                "bf16", "fp16" (CUDA only). overrides: inference settings (thresholds, resolution, input_long_side,
                fine_passes, symmetric_fine) to change; shipped weights first take the manifest's "inference" settings.

@@ -4,12 +4,13 @@
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import yaml
 
+from matcher.config_merge import merge_config, shown_key
 from matcher.errors import MatcherError
 
 PRESET_DIR = Path(__file__).resolve().parent / "presets"
@@ -59,7 +60,7 @@ class MatcherConfig:
 
     def validate(self) -> None:
         """Raise MatcherError on a config the network cannot be built from."""
-        where = f"matcher config '{_one_line(self.name)}'"
+        where = f"matcher config '{shown_key(self.name)}'"
         if len(self.backbone_widths) != 3:
             raise MatcherError(f"{where}: backbone_widths needs 3 values; got {list(self.backbone_widths)}")
         if not self.ftm_kernels:
@@ -93,20 +94,12 @@ class MatcherConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], where: str = "matcher config") -> "MatcherConfig":
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known, key=str)
-        if unknown:
-            shown = ", ".join(map(_one_line, unknown))
-            raise MatcherError(f"{where}: unknown key(s) {shown}; valid keys: {', '.join(sorted(known))}")
+        """The defaults merged with ``d`` (``matcher.config_merge``): unknown keys, wrong types and configs the
+        network cannot be built from are one-line MatcherErrors."""
         try:
-            return cls(**d)
+            return merge_config(cls(), d, where)
         except (TypeError, ValueError, ArithmeticError) as e:
             raise MatcherError(f"{where}: {e}") from None
-
-
-def _one_line(text: Any) -> str:
-    """A name or key from a user's file for a one-line message: control characters (newlines, ...) escaped."""
-    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(text))
 
 
 def available_presets() -> list[str]:

@@ -1,14 +1,12 @@
-"""VO benchmark: the RSS slope fit, the plane source's rendering, the timing wrappers and a short real run."""
+"""VO benchmark: the RSS slope fit and short real runs (the time breakdown comes from run_sequence's summary)."""
 
 from __future__ import annotations
 
 import json
-import time
 
-import numpy as np
 import pytest
 
-from apps.bench_vo import PlaneSource, _timed, main, rss_slopes
+from apps.bench_vo import main, rss_slopes
 from dm_vo.errors import DmVoError
 
 
@@ -23,34 +21,6 @@ def test_rss_slope_after_warmup():
     flat = rss_slopes([dict(c, rss_mb=100.0) for c in cps])
     assert abs(flat["mb_per_1000_frames"]) < 1e-9
     assert rss_slopes([])["mb_per_1000_frames"] is None
-
-
-def test_plane_source_depth_is_the_plane():
-    src = PlaneSource(3, (96, 72))
-    frames = list(src)
-    assert len(frames) == 3 and frames[0].image.shape == (72, 96)
-    f = frames[1]
-    # Back-project every pixel with its depth: the points lie on the world plane z = 2.
-    K = src.intr.K
-    u, v = np.meshgrid(np.arange(96), np.arange(72))
-    Xc = np.stack([(u - K[0, 2]) / K[0, 0] * f.depth, (v - K[1, 2]) / K[1, 1] * f.depth, f.depth], -1).reshape(-1, 3)
-    Xw = Xc @ f.gt_pose[:3, :3].T + f.gt_pose[:3, 3]
-    assert np.allclose(Xw[:, 2], 2.0, atol=1e-4)
-
-
-def test_timed_subclass_accumulates_and_keeps_behaviour():
-    class A:
-        def __init__(self, x):
-            self.x = x
-
-        def f(self, y):
-            time.sleep(0.01)
-            return self.x + y
-
-    acc = {"k": 0.0}
-    T = _timed(A, ("f", "missing"), acc, "k")
-    a = T(2)
-    assert isinstance(a, A) and a.f(3) == 5 and acc["k"] >= 0.01
 
 
 def test_bench_runs_what_dm_vo_run_runs(tmp_path, capsys):
@@ -86,20 +56,6 @@ def test_bench_both_runs_each_mode_in_its_own_process(tmp_path):
     assert r["runs"][0]["recording_mb"] > 0 and r["runs"][1]["recording_mb"] is None
     assert r["runs"][0]["breakdown"]["rerun"]["ms_per_frame"] > 0
     assert "recording_rss_slope_mb_per_1000_frames" in r
-
-
-def test_timed_counts_nested_calls_once():
-    class W:
-        def close(self):
-            time.sleep(0.02)
-
-        def __exit__(self, *exc):
-            self.close()
-
-    acc = {"k": 0.0}
-    w = _timed(W, ("close", "__exit__"), acc, "k")()
-    w.__exit__(None, None, None)
-    assert 0.02 <= acc["k"] < 0.04  # counted twice it would be >= 0.04
 
 
 def test_bench_compares_the_vo_matcher_with_one_pair_match(tmp_path):

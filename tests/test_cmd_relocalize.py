@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from apps.cli import main
+from dm_vo.geometry.transforms import invert_pose, quat_to_rot, rotation_angle_deg
 from dm_vo.mapdb import MapWriter
-from dm_vo.transforms import invert_pose, quat_to_rot, rotation_angle_deg
 
 
 @functools.lru_cache(maxsize=None)

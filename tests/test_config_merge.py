@@ -11,12 +11,12 @@ import pytest
 
 from dm_vo.config_merge import NON_NEGATIVE, POSITIVE, Range, at_least, check_config, merge_config, one_of
 from dm_vo.errors import DmVoError
-from dm_vo.frontend import FrontendConfig
 from dm_vo.geometry.pnp import PnPConfig
 from dm_vo.geometry.two_view import TwoViewConfig
 from dm_vo.graph import GraphConfig
 from dm_vo.reloc.localizer import LocalizerConfig
 from dm_vo.reloc.loop_closure import LoopConfig
+from dm_vo.tracking.config import FrontendConfig
 from dm_vo.viz.rerun_log import RerunConfig
 from dm_vo.vo_runner import MapConfig, VOConfig, load_vo_config
 
@@ -112,3 +112,23 @@ def test_ranges_reject_without_constructing_nan_from_yaml(tmp_path):
     with pytest.raises(DmVoError, match="depth_max: nan must be a number, not NaN"):
         load_vo_config(p)
     assert POSITIVE.problem(1e-9) is None and NON_NEGATIVE.problem(-1e-9)
+
+
+def test_load_config_file_reads_a_section_or_the_whole_file(tmp_path):
+    from dm_vo.config_merge import load_config_file
+
+    whole = tmp_path / "dmvo.yaml"
+    whole.write_text("frontend: {recent_keyframes: 3}\nrelocalization:\n  top_k: 2\n")
+    assert load_config_file(LocalizerConfig(), whole, section="relocalization").top_k == 2
+    alone = tmp_path / "reloc.yaml"
+    alone.write_text("top_k: 4\n")
+    assert load_config_file(LocalizerConfig(), alone, section="relocalization").top_k == 4
+    assert load_config_file(LocalizerConfig(), None) == LocalizerConfig()
+    with pytest.raises(DmVoError, match=r"reloc.yaml: unknown relocalization option\(s\) topk"):
+        alone.write_text("topk: 4\n")
+        load_config_file(LocalizerConfig(), alone, what="relocalization option")
+    with pytest.raises(DmVoError, match="no such config file; check the path"):
+        load_config_file(LocalizerConfig(), tmp_path / "nope.yaml")
+    (tmp_path / "bin.yaml").write_bytes(b"\xff\xfe\x00")
+    with pytest.raises(DmVoError, match="not a text file"):
+        load_config_file(LocalizerConfig(), tmp_path / "bin.yaml")

@@ -5,7 +5,6 @@ import math
 import numpy as np
 import pytest
 
-from apps.eval_matcher import compare_to_baselines, pair_cluster
 from dm_vo.eval.bootstrap import format_bootstrap, paired_auc_bootstrap
 from dm_vo.eval.pose_auc import pose_auc
 
@@ -65,36 +64,3 @@ def test_format_names_both_matchers_and_the_interval() -> None:
     line = format_bootstrap("deepmatcher", "sift", boot)
     assert line.startswith("deepmatcher − sift: AUC@5 +")
     assert "2 clusters, 2 pairs" in line
-
-
-def test_pair_cluster_groups_synthetic_scenes_and_consecutive_first_frames() -> None:
-    assert pair_cluster("scene_003/color/12.jpg") == "scene_003"
-    assert pair_cluster("1311868169.163498.png") == "1311868169.163498.png"
-
-
-def _summary(names: list[list[str]], errors: list[float | None]) -> dict:
-    return {"pair_names": names, "errors": errors}
-
-
-def test_compare_to_baselines_reads_failed_pairs_as_infinite() -> None:
-    names = [["a.png", "b.png"], ["a.png", "c.png"], ["b.png", "c.png"]]
-    results = {"tum": {"deepmatcher": _summary(names, [1.0, 2.0, 3.0]), "sift": _summary(names, [1.0, None, 3.0])}}
-    out = compare_to_baselines(results, n_resamples=100)
-    expected = 100.0 * (pose_auc([1.0, 2.0, 3.0])[0] - pose_auc([1.0, math.inf, 3.0])[0])
-    assert out["tum"]["sift"]["@5"]["diff"] == pytest.approx(expected)
-    assert out["tum"]["sift"]["n_clusters"] == 2  # pairs grouped by first frame: a.png, b.png
-
-
-def test_compare_to_baselines_uses_every_ransac_seed() -> None:
-    names = [["a.png", "b.png"], ["c.png", "d.png"]]
-    dm = {**_summary(names, [1.0, 2.0]), "errors_by_seed": [[1.0, 2.0], [None, 2.0]]}
-    results = {"tum": {"deepmatcher": dm, "sift": _summary(names, [3.0, 3.0])}}
-    boot = compare_to_baselines(results, n_resamples=50)["tum"]["sift"]
-    expected = 100.0 * ((pose_auc([1.0, 2.0])[0] + pose_auc([math.inf, 2.0])[0]) / 2.0 - pose_auc([3.0, 3.0])[0])
-    assert boot["@5"]["diff"] == pytest.approx(expected) and boot["n_seeds"] == [2, 1]
-
-
-def test_compare_to_baselines_refuses_different_pairs() -> None:
-    results = {"s": {"deepmatcher": _summary([["a", "b"]], [1.0]), "orb": _summary([["a", "c"]], [1.0])}}
-    with pytest.raises(ValueError, match="different pairs"):
-        compare_to_baselines(results, n_resamples=10)

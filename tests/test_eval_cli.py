@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from apps.cli import main
+from dm_vo.geometry.transforms import make_pose
 from dm_vo.trajectory_io import Trajectory, write_kitti, write_tum
-from dm_vo.transforms import make_pose
 
 
 def _pair_of_trajectories(tmp_path, n=60):

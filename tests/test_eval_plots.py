@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from dm_vo.viz.plots import plot_auc_curves, plot_error_over_time, plot_trajectories
+from dm_vo.viz.plots import plot_auc_curves, plot_error_over_time, plot_trajectories, write_recall_curves
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -23,3 +23,13 @@ def test_plots_write_pngs(tmp_path):
     assert p.read_bytes()[:8] == PNG
     # no temporary files left behind
     assert sorted(x.name for x in tmp_path.iterdir()) == ["a", "auc.png", "err.png", "traj_nogt.png"]
+
+
+def test_recall_curves_are_written_per_set(tmp_path) -> None:
+    names = [["a", "b"], ["b", "c"]]
+    results = {"tum": {"deepmatcher": {"pair_names": names, "errors": [2.0, None]},
+                       "sift": {"pair_names": names, "errors": [4.0, 8.0]}},
+               "scannet15": {"sift": {"pair_names": names, "errors": [None, None]}}}
+    paths = write_recall_curves(results, tmp_path / "eval.json")
+    assert [p.name for p in paths] == ["eval_tum.png", "eval_scannet15.png"]
+    assert all(p.stat().st_size > 1000 for p in paths)

@@ -22,8 +22,8 @@ from dm_vo.eval.scannet_e2e import (
     subsampled_view,
     write_reports,
 )
+from dm_vo.geometry.transforms import make_pose
 from dm_vo.trajectory_io import Trajectory, write_tum
-from dm_vo.transforms import make_pose
 
 
 def _write_scene(root: Path, name: str, n: int = 40, invalid=(7,)) -> Path:
@@ -68,12 +68,26 @@ def test_read_scannet_gt_selection_and_invalid_poses(tmp_path):
         read_scannet_gt(tmp_path)
 
 
-def test_run_command_shape():
-    job = SceneJob("s", "/data/s", "/out/s/run", matcher="sift", step=2, max_frames=50, extra_args=["--quiet"])
+def test_run_command_runs_the_library_scene_run_in_a_child():
+    job = SceneJob("s", "/data/s", "/out/s/run", matcher="sift", step=2, max_frames=50, config="vo.yaml")
     cmd = run_command(job)
-    assert cmd[:8] == [sys.executable, "-m", "apps.cli", "run", "/data/s", "--out", "/out/s/run", "--matcher"]
-    assert cmd[8:] == ["sift", "--no-progress", "--max-frames", "50", "--quiet"]
-    assert run_command(job, "/tmp/view")[4] == "/tmp/view"
+    assert cmd[:3] == [sys.executable, "-m", "dm_vo.eval.scene_run"] and len(cmd) == 4
+    assert json.loads(cmd[3]) == {"scene_dir": "/data/s", "out_dir": "/out/s/run", "matcher": "sift",
+                                  "max_frames": 50, "config": "vo.yaml", "no_depth": False}
+    assert json.loads(run_command(job, "/tmp/view")[3])["scene_dir"] == "/tmp/view"
+
+
+def test_scene_run_child_reports_user_errors_on_one_line(tmp_path):
+    import subprocess
+
+    job = {"scene_dir": str(tmp_path / "missing"), "out_dir": str(tmp_path / "run"), "matcher": "sift"}
+    proc = subprocess.run(run_command(SceneJob("s", job["scene_dir"], job["out_dir"], matcher="sift")),
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1 and "missing: no such file or directory" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and not (tmp_path / "run").exists()
+    proc = subprocess.run([sys.executable, "-m", "dm_vo.eval.scene_run", '{"bogus": 1}'], capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 2 and "bad job" in proc.stderr
 
 
 def test_subsampled_view_keeps_frame_numbers(tmp_path):
@@ -92,7 +106,9 @@ def test_scene_scoring_with_fake_runner(tmp_path):
     scans = tmp_path / "scans"
     _write_scene(scans, "scene0001_00")
     job = make_jobs(scans, ["scene0001_00"], tmp_path / "out", matcher="sift")[0]
-    r = evaluate_scene(job, fake_runner)
+    from dm_vo.viz.plots import plot_scene_ate
+
+    r = evaluate_scene(job, fake_runner, plot_scene_ate)
     assert r["status"] == "ok", r
     assert r["ate"]["rmse"] == pytest.approx(0.01 * np.sqrt(3), rel=0.35)
     # 40 frames selected (one without a valid GT pose), the fake dropped 3 of the 39 -> 36 estimated poses
@@ -116,6 +132,7 @@ def test_run_scenes_process_pool_reports_and_failures(tmp_path):
     assert [r["scene"] for r in results] == scenes  # input order kept
     assert [r["status"] for r in results] == ["ok", "ok", "failed"]
     assert "scene is broken" in results[2]["error"]
+    assert not (tmp_path / "out" / "scene0001_00" / "trajectory_plot.png").exists()  # no plotter, no figures
     paths = write_reports(results, tmp_path / "out", {"matcher": "sift"})
     md = paths["md"].read_text()
     assert "| scene0001_00 | ok | 20 |" in md and "scene0003_broken | failed" in md

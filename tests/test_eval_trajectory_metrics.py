@@ -11,8 +11,8 @@ import pytest
 
 from dm_vo.errors import DmVoError
 from dm_vo.eval import trajectory_metrics as tm
+from dm_vo.geometry.transforms import make_pose
 from dm_vo.trajectory_io import Trajectory, read_trajectory
-from dm_vo.transforms import make_pose
 
 
 def _rot(axis, ang):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from dm_vo.frame_records import RECORD_DTYPE, FrameRecords, to_pose
-from dm_vo.transforms import make_pose
+from dm_vo.geometry.transforms import make_pose
 
 
 def test_rows_round_trip_across_chunks():

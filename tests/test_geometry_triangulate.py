@@ -5,8 +5,9 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from dm_vo.geometry import PnPConfig, SparseDepth, backproject, depth_at, scale_from_known_depth, solve_pnp, triangulate
-from dm_vo.transforms import rotation_angle_deg
+from dm_vo.geometry import (PnPConfig, SparseDepth, backproject, depth_at, scale_from_known_depth, solve_pnp, triangulate,
+                            triangulate_pair)
+from dm_vo.geometry.transforms import invert_pose, make_pose, rotation_angle_deg
 from dm_vo.types import Intrinsics
 
 K = Intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480)
@@ -29,6 +30,31 @@ def test_triangulate_exact_and_masks():
     Xb1 = Xb @ R.T + t
     _, okb = triangulate(R, t, Xb[:, :2] / Xb[:, 2:], Xb1[:, :2] / Xb1[:, 2:], min_angle_deg=0.5)
     assert not okb.any()
+
+
+def test_triangulate_pair_of_posed_cameras_in_pixels():
+    rng = np.random.default_rng(2)
+    X = rng.uniform([-2, -1, 2], [2, 1, 6], (80, 3))
+    T_wa = make_pose(cv2.Rodrigues(np.array([0.02, 0.1, 0.0]))[0], [1.0, 0.5, -0.2])
+    T_wb = T_wa @ make_pose(*_pose())
+    Xw = X @ T_wa[:3, :3].T + T_wa[:3, 3]  # X was in camera a
+
+    def project(T_wc, Kc):
+        Xc = Xw @ invert_pose(T_wc)[:3, :3].T + invert_pose(T_wc)[:3, 3]
+        return np.stack([Kc.fx * Xc[:, 0] / Xc[:, 2] + Kc.cx, Kc.fy * Xc[:, 1] / Xc[:, 2] + Kc.cy], 1)
+
+    K2 = Intrinsics(250.0, 250.0, 160.0, 120.0, 320, 240)  # another camera
+    uv_a, uv_b = project(T_wa, K), project(T_wb, K2)
+    uv_b[:10] += 3.0  # 3 px off in b: over the 2 px bound
+    Xt, ok = triangulate_pair(uv_a, uv_b, T_wa, T_wb, K, K2, min_parallax_deg=0.5, max_reproj_px=2.0)
+    assert not ok[:10].any() and ok[10:].all() and np.abs(Xt[10:] - Xw[10:]).max() < 1e-6
+    # the same points as the relative triangulation (camera a = [I|0]), moved into the world
+    T_ba = invert_pose(T_wb) @ T_wa
+    Xr, okr = triangulate(T_ba[:3, :3], T_ba[:3, 3], (uv_a - [K.cx, K.cy]) / K.fx, (uv_b - [K2.cx, K2.cy]) / K2.fx, 0.5)
+    np.testing.assert_allclose(Xr[10:] @ T_wa[:3, :3].T + T_wa[:3, 3], Xt[10:], atol=1e-6)
+    assert okr[10:].all()
+    empty, none = triangulate_pair(np.zeros((0, 2)), np.zeros((0, 2)), T_wa, T_wb, K, K2, 1.0, 2.0)
+    assert empty.shape == (0, 3) and none.shape == (0,)
 
 
 def test_depth_at_other_resolution_and_edges():

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from dm_vo.geometry import two_view
+from dm_vo.geometry.transforms import angle_between_deg, rotation_angle_deg
 from dm_vo.geometry.two_view import TwoViewConfig, estimate_relative_pose, normalize_points
-from dm_vo.transforms import angle_between_deg, rotation_angle_deg
 from dm_vo.types import Intrinsics
 
 K = Intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480)

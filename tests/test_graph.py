@@ -6,8 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
+from dm_vo.geometry.transforms import invert_pose, make_pose
 from dm_vo.graph import GraphConfig, PoseGraph, sigmas_from_inliers
-from dm_vo.transforms import invert_pose, make_pose
 from dm_vo.types import LoopConstraint
 
 N = 20

@@ -7,8 +7,8 @@ import cv2
 import numpy as np
 import pytest
 
+from dm_vo.geometry.transforms import invert_pose, make_pose
 from dm_vo.local_ba import LocalBA, LocalBAConfig
-from dm_vo.transforms import invert_pose, make_pose
 from dm_vo.types import Intrinsics
 
 W, H = 320, 240
@@ -151,6 +151,18 @@ def test_monocular_gauge_and_scale_stay_fixed_without_context():
     assert max_err(res2, gt) < 1e-3
 
 
+@pytest.mark.parametrize("shrink, solves", [(2.5, 3), (5.0, 2)])
+def test_gate_shrink_sets_the_number_of_solves_and_both_converge(shrink, solves, monkeypatch):
+    gt, X = gt_poses(), scene()
+    ba = make_ba(gt, X, depth=True, outliers=0.1, config=LocalBAConfig(window=8, gate_shrink=shrink))
+    calls = []
+    solve = ba._solve
+    monkeypatch.setattr(ba, "_solve", lambda *a, **k: calls.append(1) or solve(*a, **k))
+    res = ba.optimize(perturbed(gt))
+    assert len(calls) == solves  # 15 -> 6 -> 3 px, or 15 -> 3 px
+    assert max_err(res, gt) < 1e-3
+
+
 def test_window_state_is_bounded_and_old_pairs_forgotten():
     gt, X = gt_poses(), scene()
     ba = make_ba(gt, X, depth=True, config=LocalBAConfig(window=3))
@@ -168,7 +180,7 @@ def test_bad_kernel_is_rejected():
 def test_frontend_with_local_ba_lowers_the_ate_of_a_synthetic_sequence():
     """End to end: the same frames with BA off and on (RGB-D, 5 keyframes); BA edges enter the pose graph."""
     from dm_vo.eval.trajectory_metrics import evaluate_ape
-    from dm_vo.frontend import Frontend, drive
+    from dm_vo.tracking.frontend import Frontend, drive
     from dm_vo.matchers import create_matcher
     from dm_vo.synth.generate import generate_sequence
     from dm_vo.trajectory_io import Trajectory
@@ -183,7 +195,26 @@ def test_frontend_with_local_ba_lowers_the_ate_of_a_synthetic_sequence():
         out[on] = evaluate_ape(ref, Trajectory(tr.timestamps, tr.poses), align_mode="se3", sync=False).stats["rmse"]
         assert (fe.stats["local_ba_runs"] > 0) == on and ("local_ba" in fe.timings) == on
         assert bool(fe.graph._ba) == on
+        assert (fe.stats.get("local_map_tracked", 0) > 0) == on  # tracking frames against the window's landmarks
     assert out[True] < 0.8 * out[False]  # measured: 7.0 mm -> 5.0 mm
+
+
+def test_monocular_runs_get_local_ba_by_default_rgbd_runs_do_not():
+    """``local_ba.monocular`` (default true): a monocular run solves windows with ``enabled`` false; the same frames
+    with depth do not (the mode is known at the first keyframe)."""
+    from dataclasses import replace
+
+    from dm_vo.matchers import create_matcher
+    from dm_vo.synth.generate import generate_sequence
+    from dm_vo.tracking.frontend import Frontend, drive
+
+    frames = generate_sequence(30, size=(192, 144), seed=1, speed=1.0, textures="procedural")
+    for mono in (True, False):
+        fe = Frontend(create_matcher("sift", contrast_threshold=0.01), local_ba=LocalBAConfig())
+        tr = drive(fe, [replace(f, depth=None) for f in frames] if mono else frames)
+        assert len(tr.poses) > 20 and fe.mono == mono
+        assert (fe.stats["local_ba_runs"] > 0) == mono and (fe.local_ba is not None) == mono
+        assert ("local_ba" in fe.timings) == mono
 
 
 def test_pose_graph_ba_edges_replace_each_other_and_enter_the_final_batch():
@@ -219,3 +250,7 @@ def test_local_ba_config_is_checked():
         load_vo_config(None, {"local_ba": {"kernel": "tukey"}})
     with pytest.raises(DmVoError, match="window"):
         load_vo_config(None, {"local_ba": {"window": 1}})
+    with pytest.raises(DmVoError, match="gate_shrink"):
+        load_vo_config(None, {"local_ba": {"gate_shrink": 1.0}})  # the gate would never reach outlier_px
+    with pytest.raises(DmVoError, match="track_reproj_px"):
+        load_vo_config(None, {"local_ba": {"track_reproj_px": 0}})

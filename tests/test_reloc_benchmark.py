@@ -47,3 +47,25 @@ def test_query_sets_and_answer_scoring():
     near = answer(Fixed(), Query("q", "held-out", img, K, Fixed().localize(None, None).pose))
     assert near.correct and near.fine
     assert not answer(Fixed(), Query("m", "mirrored keyframe", img, K, None)).correct
+
+
+def test_synthetic_protocol_answers_every_query_with_every_config(tmp_path):
+    import dataclasses
+
+    from dm_vo.matchers import create_matcher
+    from dm_vo.reloc.benchmark import synthetic_protocol
+    from dm_vo.reloc.localizer import LocalizerConfig
+
+    after = dataclasses.replace(LocalizerConfig(), matcher="sift")
+    configs = {"before": dataclasses.replace(after, verify=False), "after": after}
+    counts: list[int] = []
+    out = synthetic_protocol([0], 6, (160, 120), False, create_matcher("sift"), configs, tmp_path, counts.append)
+    assert list(out) == ["synthetic rgbd", "synthetic mono"]
+    added = [n for n in counts if n]
+    assert len(added) == 2 and counts.count(0) == sum(added)  # one 0 per query answered, after its count
+    for per_cfg in out.values():
+        assert set(per_cfg) == {"before", "after"} and len(per_cfg["before"]) == len(per_cfg["after"]) == added[0]
+        held = [a for a in per_cfg["after"] if a.set == "held-out"]
+        assert len(held) == 3 and all(a.has_gt for a in held)
+        assert not any(a.localized for a in per_cfg["after"] if a.set == "noise")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["synth-0-mono.db", "synth-0-rgbd.db"]

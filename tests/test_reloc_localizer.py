@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from dm_vo.errors import DmVoError
+from dm_vo.geometry.transforms import invert_pose, rotation_angle_deg
 from dm_vo.mapdb import MapReader, MapWriter
 from dm_vo.matchers import create_matcher
-from dm_vo.reloc.localizer import KeyframeGeometry, Localizer, LocalizerConfig, check_intrinsics
+from dm_vo.reloc.localizer import Localizer, LocalizerConfig, check_intrinsics
 from dm_vo.reloc.mapping import build_map
-from dm_vo.transforms import invert_pose, rotation_angle_deg
 from dm_vo.types import Intrinsics
 
 
@@ -131,27 +131,6 @@ def test_keyframe_without_3d(tmp_path, scene):
     with MapReader(tmp_path / "m.db") as reader:
         r = Localizer(reader, scene["matcher"]).localize(scene["frames"][1].image, f.intrinsics)
     assert not r.localized and "neither depth nor triangulated" in r.reason
-
-
-def test_lift_from_depth_and_sparse_points():
-    K = Intrinsics(100.0, 100.0, 49.5, 39.5, 100, 80)
-    depth = np.full((80, 100), 2.0, np.float32)
-    depth[:, 60:] = 4.0  # an occlusion edge at u = 60
-    depth[10, 10] = 0.0  # a hole
-    g = KeyframeGeometry(0, np.eye(4), K, depth=depth)
-    uv = np.array([[20.0, 30.0], [80.0, 30.0], [60.0, 30.0], [10.0, 10.0], [49.5, 39.5]])
-    X, valid = g.lift(uv, LocalizerConfig())
-    assert valid.tolist() == [True, True, False, False, True]
-    np.testing.assert_allclose(X[0], [2.0 * (20 - 49.5) / 100, 2.0 * (30 - 39.5) / 100, 2.0])
-    np.testing.assert_allclose(X[4], [0.0, 0.0, 2.0])
-    # half-resolution depth is read at the corresponding pixel
-    g2 = KeyframeGeometry(0, np.eye(4), K, depth=depth[::2, ::2].copy())
-    X2, v2 = g2.lift(uv[:2], LocalizerConfig())
-    assert v2.all() and X2[1, 2] == 4.0
-    # sparse points: a pixel near a stored point takes its depth, a far one is invalid
-    gs = KeyframeGeometry(0, np.eye(4), K, point_uv=np.array([[20.0, 30.0], [22.0, 30.0]]), point_depth=np.array([3.0, 3.02]))
-    Xs, vs = gs.lift(np.array([[21.0, 31.0], [70.0, 70.0]]), LocalizerConfig(point_radius_px=4.0))
-    assert vs.tolist() == [True, False] and Xs[0, 2] == pytest.approx(3.01, abs=0.011)
 
 
 def test_config_rejects_unknown_keys():

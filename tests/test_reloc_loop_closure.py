@@ -1,5 +1,6 @@
-"""LoopDetector on a synthetic loop: proposes the revisit with the right relative pose, never recent or unrelated
-keyframes; monocular keyframes work through registered sparse points."""
+"""RetrievalLoopDetector on a synthetic loop: proposes the revisit with the right relative pose, never recent or
+unrelated keyframes, with the caller's descriptor (not recomputed); monocular keyframes work through registered
+sparse points."""
 
 from __future__ import annotations
 
@@ -8,10 +9,12 @@ import dataclasses
 import numpy as np
 import pytest
 
+from dm_vo.geometry.transforms import invert_pose, rotation_angle_deg
+from dm_vo.geometry.triangulate import triangulate_pair
 from dm_vo.matchers import create_matcher
-from dm_vo.reloc.loop_closure import LoopConfig, LoopDetector
-from dm_vo.reloc.mapping import triangulate_pair
-from dm_vo.transforms import invert_pose, rotation_angle_deg
+from dm_vo.reloc import loop_closure
+from dm_vo.reloc.descriptor import global_descriptor
+from dm_vo.reloc.loop_closure import LoopConfig, RetrievalLoopDetector
 
 
 @pytest.fixture(scope="module")
@@ -30,12 +33,18 @@ def _check(c, frames):
     assert c.inliers >= 40 and 0 < c.sigma_rot <= 0.01 and 0 < c.sigma_trans <= 0.03
 
 
-def test_loop_is_found_with_the_right_relative_pose(loop):
+def test_loop_is_found_with_the_right_relative_pose(loop, monkeypatch):
     frames, _, matcher = loop
-    det = LoopDetector(matcher, LoopConfig(skip_recent=8))
+    det = RetrievalLoopDetector(matcher, LoopConfig(skip_recent=8))
+    descriptors = [global_descriptor(f.image) for f in frames]  # as the VO frontend's retrieval index has them
+
+    def recomputed(image):
+        raise AssertionError("the keyframe's descriptor was computed again")
+
+    monkeypatch.setattr(loop_closure, "global_descriptor", recomputed)
     found = []
     for f in frames:
-        found += det.propose(f.index, f, matcher.extract(f.image))
+        found += det.propose(f.index, f, matcher.extract(f.image), descriptor=descriptors[f.index])
     assert found, det.stats
     for c in found:
         assert c.kf_j - c.kf_i > 8  # never the recent keyframes VO already links
@@ -45,7 +54,7 @@ def test_loop_is_found_with_the_right_relative_pose(loop):
 
 def test_unrelated_and_blank_keyframes_give_nothing(loop):
     frames, other, matcher = loop
-    det = LoopDetector(matcher, LoopConfig(skip_recent=2))
+    det = RetrievalLoopDetector(matcher, LoopConfig(skip_recent=2))
     for f in frames[:6]:
         det.propose(f.index, f)
     for k, f in enumerate(other):
@@ -58,7 +67,7 @@ def test_unrelated_and_blank_keyframes_give_nothing(loop):
 def test_monocular_keyframes_use_registered_points(loop):
     frames, _, matcher = loop
     mono = [dataclasses.replace(f, depth=None) for f in frames]
-    det = LoopDetector(matcher, LoopConfig(skip_recent=8))
+    det = RetrievalLoopDetector(matcher, LoopConfig(skip_recent=8))
     feats = {}
     found = []
     for f in mono:

@@ -1,4 +1,5 @@
-"""Keyframe retrieval: ranking, exclusion, and building the index from a map (with and without stored descriptors)."""
+"""Keyframe retrieval: ranking, exclusion, the retrieve-and-verify loop, and building the index from a map (with and
+without stored descriptors)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import pytest
 from dm_vo.errors import DmVoError
 from dm_vo.mapdb import MapReader, MapWriter
 from dm_vo.reloc.descriptor import DESCRIPTOR_KIND, global_descriptor
-from dm_vo.reloc.retrieval import KeyframeIndex
+from dm_vo.reloc.retrieval import KeyframeIndex, verify_in_order
 from dm_vo.types import Intrinsics
 
 
@@ -28,6 +29,27 @@ def test_query_ranks_by_cosine_and_excludes():
     assert [c.keyframe_id for c in got] == [11, 12]
     assert [c.keyframe_id for c in idx.query(_unit([1, 0, 0]), k=5, min_score=0.5)] == [10, 11]
     assert KeyframeIndex().query(_unit([1, 0, 0]), k=3) == []
+
+
+def test_keep_filters_and_search_verifies_in_rank_order_until_stop():
+    idx = KeyframeIndex()
+    for i, v in enumerate([[1, 0, 0], [0.9, 0.1, 0], [0.8, 0.2, 0], [0, 1, 0]]):
+        idx.add(i, _unit(v))
+    q = _unit([1, 0, 0])
+    assert [c.keyframe_id for c in idx.query(q, k=2, keep=lambda kf: kf % 2 == 1)] == [1, 3]
+    assert idx.query(q, k=0) == []
+    seen = []
+
+    def verify(c):
+        seen.append(c.keyframe_id)
+        return 10 * c.keyframe_id
+
+    found = idx.search(q, 3, verify, exclude={0})
+    assert seen == [1, 2, 3] and [(c.keyframe_id, r) for c, r in found] == [(1, 10), (2, 20), (3, 30)]
+    seen.clear()
+    found = idx.search(q, 4, verify, stop=lambda r: r >= 10, min_score=0.5)
+    assert seen == [0, 1] and [r for _, r in found] == [0, 10]  # stopped at the first good enough result
+    assert verify_in_order([], verify) == []
 
 
 def test_dimension_mismatch_is_a_clear_error():

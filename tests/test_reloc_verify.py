@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 
 from dm_vo.geometry.pnp import PnPConfig
-from dm_vo.reloc.localizer import KeyframeGeometry, LocalizerConfig
-from dm_vo.reloc.verify import (agreement_check, ambiguous_focal_check, covisible_keyframes, dominant_plane,
-                                facing_check, focal_check, inliers_at_focal, mirror_check, off_plane_check,
+from dm_vo.geometry.transforms import invert_pose, make_pose
+from dm_vo.reloc.keyframe_geometry import KeyframeGeometry
+from dm_vo.reloc.localizer import LocalizerConfig
+from dm_vo.reloc.verify import (PnPGate, agreement_check, ambiguous_focal_check, covisible_keyframes, dominant_plane,
+                                facing_check, focal_check, inliers_at_focal, mirror_check, off_plane_check, pnp_gate,
                                 spread_check)
-from dm_vo.transforms import invert_pose, make_pose
 from dm_vo.types import Intrinsics
 
 K = Intrinsics(288.0, 288.0, 159.5, 119.5, 320, 240)
@@ -26,6 +27,25 @@ def _box_points(n: int = 300, seed: int = 0) -> np.ndarray:
     rng = np.random.default_rng(seed)
     z = rng.uniform(2.0, 4.0, n)
     return np.stack([rng.uniform(-0.45, 0.45, n) * z, rng.uniform(-0.35, 0.35, n) * z, z], 1)
+
+
+def test_pnp_gate_passes_a_true_pose_and_says_why_not_otherwise():
+    X = _box_points(200)
+    T_cw = invert_pose(make_pose(np.eye(3), [0.2, -0.1, 0.0]))
+    uv = _project(X, T_cw, K) + np.random.default_rng(1).normal(0, 0.3, (len(X), 2))
+    gate = PnPGate(min_inliers=25, min_inlier_ratio=0.5, ransac_px=4.0, ransac_iters=500, max_reproj_rms_px=3.0)
+    v = pnp_gate(X, uv, 250, K, gate, keyframe_id=7)
+    assert v.ok and v.reason == "" and v.matches == 250 and v.with_3d == 200 and v.inlier_ratio > 0.95
+    np.testing.assert_allclose(make_pose(v.pnp.R, v.pnp.t), T_cw, atol=0.02)
+    assert gate.threshold_px(320) == 2.0 and gate.pnp_config(320).reproj_px == 2.0
+    few = pnp_gate(X[:10], uv[:10], 20, K, gate, 7)
+    assert not few.ok and "too few matches (20 < 25)" in few.reason
+    no_3d = pnp_gate(X[:10], uv[:10], 100, K, gate, 7)
+    assert not no_3d.ok and "too few matches with 3-D (10 of 100, need 25) on keyframe 7" in no_3d.reason
+    noisy = uv.copy()
+    noisy[:120] = np.random.default_rng(2).uniform(0, 320, (120, 2))  # 60 % outliers: ratio below 0.5
+    low = pnp_gate(X, noisy, 200, K, gate, 7)
+    assert not low.ok and low.pnp.ok and "inlier ratio too low" in low.reason
 
 
 def test_facing_check_rejects_a_camera_behind_the_surface():

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dm_vo.transforms import make_pose
+from dm_vo.geometry.transforms import make_pose
 from dm_vo.types import Intrinsics
 from dm_vo.viz.rerun_log import RerunConfig, RerunLogger
 

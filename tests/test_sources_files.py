@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from dm_vo.errors import DmVoError
+from dm_vo.geometry.transforms import make_pose
 from dm_vo.sources import detect_format, open_source
 from dm_vo.trajectory_io import Trajectory, write_tum
-from dm_vo.transforms import make_pose
 
 W, H = 64, 48
 

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from dm_vo.errors import DmVoError
+from dm_vo.geometry.transforms import make_pose, rot_to_quat
 from dm_vo.sources import SourceConfig, open_source
 from dm_vo.sources.mcap_source import LogChannel, LogFrameSource, LogMessage
-from dm_vo.transforms import make_pose, rot_to_quat
 
 W, H = 64, 48
 K = (50.0, 52.0, 31.5, 23.5)

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from dm_vo.geometry.transforms import invert_pose, rotation_angle_deg
 from dm_vo.synth import generate_sequence, make_sequence
 from dm_vo.synth.photometric import PhotometricConfig, exposure_curve, motion_blur
 from dm_vo.synth.textures import list_photos, pick_textures
-from dm_vo.transforms import invert_pose, rotation_angle_deg
 
 
 def test_frames_have_everything():

@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from dm_vo.geometry.transforms import invert_pose
 from dm_vo.synth import make_sequence
 from dm_vo.synth.render import Renderer
 from dm_vo.synth.scene import Box, Scene
 from dm_vo.synth.textures import procedural_texture
 from dm_vo.synth.trajectory import look_rotation
-from dm_vo.transforms import invert_pose
 from dm_vo.types import Intrinsics
 
 

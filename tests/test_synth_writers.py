@@ -126,7 +126,7 @@ def test_mcap_ros2_with_ros2_decoder(tmp_path, frames):
     for k, (_, msg) in enumerate(seen["/camera/pose_gt"]):
         assert msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec == round(frames[k].timestamp * 1e9)
         o = msg.pose.orientation
-        from dm_vo.transforms import quat_to_rot
+        from dm_vo.geometry.transforms import quat_to_rot
 
         np.testing.assert_allclose(quat_to_rot(np.array([o.x, o.y, o.z, o.w])), frames[k].gt_pose[:3, :3], atol=1e-9)
 

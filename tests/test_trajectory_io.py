@@ -16,7 +16,7 @@ from dm_vo.trajectory_io import (
     write_kitti,
     write_tum,
 )
-from dm_vo.transforms import make_pose, quat_to_rot
+from dm_vo.geometry.transforms import make_pose, quat_to_rot
 
 
 def _random_traj(n=20, seed=0) -> Trajectory:

@@ -5,8 +5,12 @@ from __future__ import annotations
 import pytest
 
 from apps.user_errors import report_user_errors
-from dm_vo.errors import DmVoError, NotLocalizedError
+from dm_vo.errors import DmVoError
 from matcher.errors import MatcherError
+
+
+class _ExitTwo(DmVoError):
+    exit_code = 2
 
 
 def _raise(exc: BaseException):
@@ -17,7 +21,7 @@ def _raise(exc: BaseException):
 
 @pytest.mark.parametrize("exc, code", [
     (DmVoError("in.mcap: no image topic; pass --topic"), 1),
-    (NotLocalizedError("query.jpg: not localized; add keyframes near it"), 2),
+    (_ExitTwo("query.jpg: not localized; add keyframes near it"), 2),  # a subclass's own exit code
     (MatcherError("x.pt: not a DeepMatcher checkpoint; pass a .pt from dm-vo train"), 1),
     (KeyboardInterrupt(), 130),
 ])

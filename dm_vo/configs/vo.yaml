@@ -1,8 +1,9 @@
 # dm-vo run: visual odometry configuration. Every key is optional; missing keys keep the defaults of
 # dm_vo.vo_runner.VOConfig (this file lists them all). Use with: dm-vo run SOURCE --config my_vo.yaml
 #
-# matcher: auto (DeepMatcher on a GPU or a CPU with bf16 matrix units once its weights are validated for VO,
-#   else sift; docs/vo.md "Automatic matcher choice"), sift, deepmatcher, orb or xfeat; matcher_options go to
+# matcher: auto (DeepMatcher where it runs fast, on a GPU or a CPU with bf16 matrix units, and the shipped
+#   weights are listed as validated for VO in dm_vo.matchers.auto.VO_VALIDATED_WEIGHTS, else sift; the run's
+#   first line says which and why; docs/vo.md "Automatic matcher choice"), sift, deepmatcher, orb or xfeat; matcher_options go to
 #   the matcher chosen (VO defaults for sift: contrast_threshold 0.01, see dm_vo.vo_runner.VO_MATCHER_DEFAULTS).
 # frontend: keyframe policy (kf_*), tracking loss (min_track_inliers, max_lost_frames, blank_std, blur_ratio),
 #   depth use, monocular initialisation and triangulation, relocalization (reloc_*): a frame no recent
@@ -127,9 +128,16 @@ loop_closure:
 #   at most max_iters Levenberg-Marquardt iterations, stopping at rel_error_tol); at most max_landmarks (longest tracks
 #   first). Monocular with a single fixed pose: its distance to the next keyframe is held (scale_sigma, relative).
 #   Results enter the pose graph as edges between consecutive keyframes, sigmas from the shared landmarks x
-#   edge_sigma_scale. min_observations: a keyframe seen by fewer is not refined.
+#   edge_sigma_scale (mono_edge_sigma_scale in monocular runs). min_observations: a keyframe seen by fewer is not
+#   refined. enabled: on in every run; monocular: on in monocular runs (the mode the first keyframe fixes) even when
+#   enabled is false. gate_shrink: the gate is divided by this after each solve (2.5: 15 -> 6 -> 3 px, three solves).
+#   track_local_map: tracking frames take their pose from the latest window's landmarks seen by their keyframe
+#   (dm_vo.tracking.local_map: PnP RANSAC at track_reproj_px, then a motion-only refinement in GTSAM, track_sigma_px,
+#   Cauchy track_kernel_k, track_max_iters); matches without a landmark keep the keyframe's own structure
+#   (track_with_structure); with fewer than track_min_landmarks landmarks the keyframe-structure pose is kept.
 local_ba:
   enabled: false
+  monocular: true
   window: 8
   cell_px: 2.0
   merge_px: 1.5
@@ -142,6 +150,7 @@ local_ba:
   min_tri_angle_deg: 1.0
   init_gate_px: 15.0
   outlier_px: 3.0
+  gate_shrink: 2.5
   max_iters: 10
   rel_error_tol: 0.001
   min_observations: 30
@@ -150,6 +159,15 @@ local_ba:
   weak_prior_sigma_rot: 0.1
   weak_prior_sigma_trans: 0.5
   edge_sigma_scale: 0.5
+  mono_edge_sigma_scale: 0.2
+  track_local_map: true
+  track_with_structure: true
+  track_min_landmarks: 30
+  track_assoc_px: 1.5
+  track_reproj_px: 1.0
+  track_sigma_px: 1.0
+  track_kernel_k: 1.0
+  track_max_iters: 10
 max_frames: 0
 # Frames whose long side exceeds max_image_side pixels are downscaled (intrinsics and depth with them) with a
 # warning, bounding memory and time per frame; 0 = never. Frames above 100 MPix are refused with an error.

@@ -214,45 +214,10 @@ def evaluate_pairs(
         bar = tqdm(specs, desc=f"pairs [{getattr(matcher, 'name', 'matcher')}]", unit="pair", leave=False)
         iterator = bar
     for i, spec in enumerate(iterator):
-        p0, p1 = resolve_image(images_dir, spec.name0), resolve_image(images_dir, spec.name1)
-        img0, s0 = load_gray_resized(p0, resize)
-        img1, s1 = load_gray_resized(p1, resize)
-        K0, K1 = scale_intrinsics(spec.K0, s0), scale_intrinsics(spec.K1, s1)
-        t0 = time.perf_counter()
-        f0 = matcher.extract(img0)
-        f1 = matcher.extract(img1)
-        m = matcher.match_features(f0, f1)
-        dt = time.perf_counter() - t0
-        k0 = np.asarray(m.kpts0, np.float64)
-        k1 = np.asarray(m.kpts1, np.float64)
-        n_in = 0
-        for s_idx in range(n_seeds):
-            order = match_order(len(k0), i, s_idx)
-            est = estimate_relative_pose(k0[order], k1[order], K0, K1, ransac_thresh_px, ransac_conf)
-            if est is None:
-                e_R = e_t = float("inf")
-            else:
-                e_R, e_t = relative_pose_error(spec.T_0to1, est.R, est.t)
-            if s_idx == 0:
-                err_R, err_t = e_R, e_t
-                n_in = 0 if est is None else int(est.inliers.sum())
-            errors_by_seed[s_idx].append(max(e_R, e_t))
-        epi = epipolar_error(k0, k1, spec.T_0to1, K0, K1)
-        correct = epi < EPI_THRESHOLD
-        prec = float(np.mean(correct)) if len(correct) else 0.0
-        kp0 = getattr(f0, "kpts", None)
-        n_kp0 = int(len(kp0)) if kp0 is not None else None
-        ms = None
-        if want_depth:
-            dpath = depth_path_for(p0, ddir)
-            if dpath is not None:
-                depth0 = load_depth(dpath, (img0.shape[1], img0.shape[0]))
-                rep = reprojection_error_with_depth(k0, k1, depth0, spec.T_0to1, K0, K1)
-                n_ok = int(np.sum(np.nan_to_num(rep, nan=np.inf) < REPROJ_THRESHOLD_PX))
-                denom = n_kp0 if n_kp0 else len(k0)
-                ms = n_ok / denom if denom else 0.0
-        res = PairResult(spec.name0, spec.name1, len(m), n_in, err_R, err_t, max(err_R, err_t), prec,
-                         int(correct.sum()), ms, n_kp0, dt)
+        res, seed_errors, img0, img1, m = _evaluate_pair(matcher, i, spec, images_dir, resize, ransac_thresh_px,
+                                                          ransac_conf, n_seeds, ddir, want_depth)
+        for row, e in zip(errors_by_seed, seed_errors):
+            row.append(e)
         results.append(res)
         if on_pair is not None:
             on_pair(i, spec, img0, img1, m, res)
@@ -289,6 +254,53 @@ def evaluate_pairs(
             "depth": bool(want_depth),
         },
     }
+
+
+def _evaluate_pair(matcher: Matcher, i: int, spec: PairSpec, images_dir: Path, resize: tuple[int, int] | None,
+                   ransac_thresh_px: float, ransac_conf: float, n_seeds: int, ddir: Path | None, want_depth: bool):
+    """Pair ``i`` of the protocol: (its PairResult, its pose error under each of ``n_seeds`` match orders, the two
+    images as evaluated, the matches)."""
+    p0, p1 = resolve_image(images_dir, spec.name0), resolve_image(images_dir, spec.name1)
+    img0, s0 = load_gray_resized(p0, resize)
+    img1, s1 = load_gray_resized(p1, resize)
+    K0, K1 = scale_intrinsics(spec.K0, s0), scale_intrinsics(spec.K1, s1)
+    t0 = time.perf_counter()
+    f0 = matcher.extract(img0)
+    f1 = matcher.extract(img1)
+    m = matcher.match_features(f0, f1)
+    dt = time.perf_counter() - t0
+    k0 = np.asarray(m.kpts0, np.float64)
+    k1 = np.asarray(m.kpts1, np.float64)
+    n_in = 0
+    seed_errors = []
+    for s_idx in range(n_seeds):
+        order = match_order(len(k0), i, s_idx)
+        est = estimate_relative_pose(k0[order], k1[order], K0, K1, ransac_thresh_px, ransac_conf)
+        if est is None:
+            e_R = e_t = float("inf")
+        else:
+            e_R, e_t = relative_pose_error(spec.T_0to1, est.R, est.t)
+        if s_idx == 0:
+            err_R, err_t = e_R, e_t
+            n_in = 0 if est is None else int(est.inliers.sum())
+        seed_errors.append(max(e_R, e_t))
+    epi = epipolar_error(k0, k1, spec.T_0to1, K0, K1)
+    correct = epi < EPI_THRESHOLD
+    prec = float(np.mean(correct)) if len(correct) else 0.0
+    kp0 = getattr(f0, "kpts", None)
+    n_kp0 = int(len(kp0)) if kp0 is not None else None
+    ms = None
+    if want_depth:
+        dpath = depth_path_for(p0, ddir)
+        if dpath is not None:
+            depth0 = load_depth(dpath, (img0.shape[1], img0.shape[0]))
+            rep = reprojection_error_with_depth(k0, k1, depth0, spec.T_0to1, K0, K1)
+            n_ok = int(np.sum(np.nan_to_num(rep, nan=np.inf) < REPROJ_THRESHOLD_PX))
+            denom = n_kp0 if n_kp0 else len(k0)
+            ms = n_ok / denom if denom else 0.0
+    res = PairResult(spec.name0, spec.name1, len(m), n_in, err_R, err_t, max(err_R, err_t), prec,
+                     int(correct.sum()), ms, n_kp0, dt)
+    return res, seed_errors, img0, img1, m
 
 
 def errors_for_json(errors) -> list[float | None]:

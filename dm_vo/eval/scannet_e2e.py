@@ -1,7 +1,7 @@
-"""ScanNet end-to-end evaluation: run ``dm-vo run`` on each scene, then score its trajectory against GT.
+"""ScanNet end-to-end evaluation: run VO on each scene as ``dm-vo run`` does, then score its trajectory against GT.
 
-Each scene runs as its own subprocess (``python -m apps.cli run SCENE --out OUT --matcher M ...``) so a crash or
-a leak in one scene cannot affect another; scenes run in parallel on a local process pool, or as Ray tasks on a
+Each scene runs in its own subprocess (``dm_vo.eval.scene_run``: ``run_scene`` in a fresh interpreter) so a crash
+or a leak in one scene cannot affect another; scenes run in parallel on a local process pool, or as Ray tasks on a
 cluster (``ray_address``; scene and output paths must then be visible to every node, e.g. a shared filesystem).
 
 Scene layout (ScanNet export, as the SensReader writes it): ``SCENE/color/N.jpg``, ``SCENE/depth/N.png``,
@@ -19,11 +19,10 @@ import math
 import os
 import re
 import subprocess
-import sys
 import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -33,19 +32,20 @@ from dm_vo.atomic import write_text_atomic
 from dm_vo.errors import DmVoError
 from dm_vo.trajectory_io import Trajectory, read_tum
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
+PACKAGE_ROOT = Path(__file__).resolve().parents[2]  # the directory holding this dm_vo (the child imports the same)
 
 
 @dataclass
 class SceneJob:
     scene: str
     scene_dir: str
-    out_dir: str  # where dm-vo run writes trajectory.tum + summary.json
+    out_dir: str  # where the run writes trajectory.tum + summary.json
     matcher: str = "deepmatcher"
     step: int = 1
     max_frames: int | None = None
     fps: float = 30.0
-    extra_args: list[str] = field(default_factory=list)
+    config: str | None = None  # VO config YAML merged over the defaults (as dm-vo run --config)
+    no_depth: bool = False  # monocular (as dm-vo run --no-depth)
     timeout_s: float | None = None
     align: str = "auto"  # auto: sim3 when the run's summary says monocular, else se3
     rpe_delta: float = 1.0
@@ -62,21 +62,23 @@ class RunOutcome:
 
 
 Runner = Callable[[SceneJob], RunOutcome]
+# (scene output dir, scene, matcher, GT positions [N,3], the APE result, alignment) -> the plot files written;
+# dm_vo.viz.plots.plot_scene_ate is the one the CLI passes (eval computes numbers, viz draws them)
+ScenePlotter = Callable[[Path, str, str, np.ndarray, object, str], list]
 
 
 def run_command(job: SceneJob, scene_dir: str | None = None) -> list[str]:
-    """The ``dm-vo run`` command line for a job (``scene_dir``: the subsampled view when step > 1)."""
-    cmd = [sys.executable, "-m", "apps.cli", "run", scene_dir or job.scene_dir, "--out", job.out_dir,
-           "--matcher", job.matcher, "--no-progress"]
-    if job.max_frames is not None:
-        cmd += ["--max-frames", str(job.max_frames)]
-    return cmd + list(job.extra_args)
+    """The child-process command line of a job (``scene_dir``: the subsampled view when step > 1)."""
+    from dm_vo.eval.scene_run import child_command
+
+    return child_command({"scene_dir": scene_dir or job.scene_dir, "out_dir": job.out_dir, "matcher": job.matcher,
+                          "max_frames": job.max_frames, "config": job.config, "no_depth": job.no_depth})
 
 
 def subsampled_view(scene_dir: str | os.PathLike, view_dir: str | os.PathLike, step: int) -> Path:
     """A ScanNet-layout directory of symlinks to every ``step``-th frame (frame numbers, hence timestamps, kept).
 
-    ``dm-vo run`` has no frame-step option, so frame subsampling is done on the input side.
+    The VO run has no frame-step option, so frame subsampling is done on the input side.
     """
     src, view = Path(scene_dir).resolve(), Path(view_dir)
     frames = sorted((int(p.stem), p) for p in (src / "color").iterdir() if p.stem.isdigit())
@@ -100,19 +102,20 @@ def subsampled_view(scene_dir: str | os.PathLike, view_dir: str | os.PathLike, s
 
 
 def subprocess_runner(job: SceneJob) -> RunOutcome:
-    """Run ``dm-vo run`` for one scene in a child process (the production runner)."""
+    """Run VO on one scene in a child process (the production runner); its output goes to ``<out_dir>.log``."""
     log_path = Path(job.out_dir).with_name(Path(job.out_dir).name + ".log")
     log_path.parent.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ)
-    env["PYTHONPATH"] = str(REPO_ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env["PYTHONPATH"] = str(PACKAGE_ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env.setdefault("MALLOC_ARENA_MAX", "2")  # as dm-vo run caps them (flat RSS on long runs, docs/vo.md)
     scene_dir = None
     if job.step > 1:
         scene_dir = str(subsampled_view(job.scene_dir, Path(job.out_dir).with_name("input_view"), job.step))
     t0 = time.perf_counter()
     with open(log_path, "w") as log:
         try:
-            proc = subprocess.run(run_command(job, scene_dir), cwd=str(REPO_ROOT), stdout=log, stderr=subprocess.STDOUT,
-                                  env=env, timeout=job.timeout_s)
+            proc = subprocess.run(run_command(job, scene_dir), stdout=log, stderr=subprocess.STDOUT, env=env,
+                                  timeout=job.timeout_s)
             rc = proc.returncode
         except subprocess.TimeoutExpired:
             rc = 124
@@ -168,8 +171,8 @@ def _nan_to_none(d):
     return d
 
 
-def score_scene(job: SceneJob, outcome: RunOutcome) -> dict:
-    """Read a finished run's outputs and compute ATE / RPE / tracking rate / fps (+ plots)."""
+def score_scene(job: SceneJob, outcome: RunOutcome, plotter: ScenePlotter | None = None) -> dict:
+    """Read a finished run's outputs and compute ATE / RPE / tracking rate / fps (+ ``plotter``'s plots)."""
     from dm_vo.eval.trajectory_metrics import associate, evaluate_ape, evaluate_rpe
 
     out = Path(job.out_dir)
@@ -178,7 +181,7 @@ def score_scene(job: SceneJob, outcome: RunOutcome) -> dict:
                  "returncode": outcome.returncode, "matcher": job.matcher}
     if outcome.returncode != 0:
         last = [ln for ln in outcome.log_tail.strip().splitlines() if ln.strip()]
-        raise DmVoError(f"dm-vo run exited with {outcome.returncode}: {last[-1] if last else 'no output'}")
+        raise DmVoError(f"the scene's VO run exited with {outcome.returncode}: {last[-1] if last else 'no output'}")
     summary_path, traj_path = out / "summary.json", out / "trajectory.tum"
     if not traj_path.is_file():
         raise DmVoError(f"{traj_path}: the run wrote no trajectory")
@@ -212,26 +215,19 @@ def score_scene(job: SceneJob, outcome: RunOutcome) -> dict:
         res["rpe_trans"] = res["rpe_rot_deg"] = None
         res["rpe_error"] = str(e)
     res["rpe_delta"] = f"{job.rpe_delta:g} {job.rpe_unit}"
-    if job.plots:
-        from dm_vo.viz.plots import plot_error_over_time, plot_trajectories
-
+    if job.plots and plotter is not None:
         full_gt, _ = read_scannet_gt(job.scene_dir, job.fps, 1, None)
-        # Show the estimate in the GT frame with the same alignment as the ATE.
-        p1 = plot_trajectories(sdir / "trajectory_plot.png", full_gt.positions, ape.est.positions,
-                               title=f"{job.scene} [{job.matcher}] ATE rmse {ape.stats['rmse']:.3f} m")
-        p2 = plot_error_over_time(sdir / "ate_over_time.png", ape.timestamps, ape.errors, ape.stats,
-                                  "APE [m]", f"{job.scene} APE ({align_mode})")
-        res["plots"] = [str(p1), str(p2)]
+        res["plots"] = [str(p) for p in plotter(sdir, job.scene, job.matcher, full_gt.positions, ape, align_mode)]
     write_text_atomic(sdir / "metrics.json", json.dumps(_nan_to_none(res), indent=2))
     return res
 
 
-def evaluate_scene(job: SceneJob, runner: Runner = subprocess_runner) -> dict:
+def evaluate_scene(job: SceneJob, runner: Runner = subprocess_runner, plotter: ScenePlotter | None = None) -> dict:
     """Run and score one scene; never raises (failures come back as status 'failed' with a message)."""
     t0 = time.perf_counter()
     try:
         outcome = runner(job)
-        return _nan_to_none(score_scene(job, outcome))
+        return _nan_to_none(score_scene(job, outcome, plotter))
     except DmVoError as e:
         return {"scene": job.scene, "status": "failed", "error": str(e), "wall_s": time.perf_counter() - t0,
                 "matcher": job.matcher}
@@ -262,8 +258,10 @@ def parse_scene_list(scenes: str, scans_dir: str | os.PathLike) -> list[str]:
 
 
 def run_scenes(jobs: list[SceneJob], workers: int = 1, ray_address: str | None = None,
-               runner: Runner = subprocess_runner, progress: bool = True) -> list[dict]:
-    """Evaluate every job: inline (workers <= 1), on a local process pool, or as Ray tasks."""
+               runner: Runner = subprocess_runner, progress: bool = True,
+               plotter: ScenePlotter | None = None) -> list[dict]:
+    """Evaluate every job: inline (workers <= 1), on a local process pool, or as Ray tasks; ``plotter`` draws each
+    scene's figures (None: no figures)."""
     results: list[dict] = []
     bar = None
     if progress:
@@ -278,14 +276,14 @@ def run_scenes(jobs: list[SceneJob], workers: int = 1, ray_address: str | None =
             bar.update(1)
 
     if ray_address:
-        for r in _run_with_ray(jobs, ray_address, runner):
+        for r in _run_with_ray(jobs, ray_address, runner, plotter):
             done(r)
     elif workers <= 1 or len(jobs) <= 1:
         for job in jobs:
-            done(evaluate_scene(job, runner))
+            done(evaluate_scene(job, runner, plotter))
     else:
         with ProcessPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
-            futs = [pool.submit(evaluate_scene, job, runner) for job in jobs]
+            futs = [pool.submit(evaluate_scene, job, runner, plotter) for job in jobs]
             for f in as_completed(futs):
                 done(f.result())
     if bar is not None:
@@ -294,13 +292,13 @@ def run_scenes(jobs: list[SceneJob], workers: int = 1, ray_address: str | None =
     return sorted(results, key=lambda r: order.get(r["scene"], 0))
 
 
-def _run_with_ray(jobs: list[SceneJob], address: str, runner: Runner):
+def _run_with_ray(jobs: list[SceneJob], address: str, runner: Runner, plotter: ScenePlotter | None = None):
     try:
         import ray
     except ImportError:
         raise DmVoError("--ray: the ray package is not installed; `pip install ray` (or dm-vo[ray]) or drop --ray") from None
     # Workers import dm_vo (and the runner) from this checkout plus whatever PYTHONPATH the caller has.
-    pypath = str(REPO_ROOT) + (os.pathsep + os.environ["PYTHONPATH"] if os.environ.get("PYTHONPATH") else "")
+    pypath = str(PACKAGE_ROOT) + (os.pathsep + os.environ["PYTHONPATH"] if os.environ.get("PYTHONPATH") else "")
     env = {"env_vars": {"PYTHONPATH": pypath}}
     started = False
     if not ray.is_initialized():
@@ -315,7 +313,7 @@ def _run_with_ray(jobs: list[SceneJob], address: str, runner: Runner):
         started = True
     try:
         task = ray.remote(num_cpus=1)(evaluate_scene)
-        refs = [task.remote(job, runner) for job in jobs]
+        refs = [task.remote(job, runner, plotter) for job in jobs]
         pending = list(refs)
         while pending:
             ready, pending = ray.wait(pending, num_returns=1)

@@ -19,9 +19,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from dm_vo.errors import DmVoError
+from dm_vo.geometry.transforms import invert_pose, rotation_angle
 from dm_vo.trajectory_io import Trajectory
 
 POSE_RELATIONS = ("trans", "angle_deg", "angle_rad", "full", "rot_part")
@@ -153,24 +153,6 @@ def align(est: Trajectory, ref: Trajectory, mode: str = "se3", n: int = -1) -> t
     return apply_sim3(est, R, t, s), T, s
 
 
-def rotation_angle(R: np.ndarray) -> np.ndarray:
-    """Rotation angles (rad) of one [3,3] or many [N,3,3] matrices, as the norm of the rotation vector."""
-    R = np.asarray(R, dtype=np.float64)
-    single = R.ndim == 2
-    ang = np.linalg.norm(Rotation.from_matrix(R.reshape(-1, 3, 3)).as_rotvec(), axis=-1)
-    return ang[0] if single else ang
-
-
-def _inv(T: np.ndarray) -> np.ndarray:
-    """Inverse of SE(3) matrices [...,4,4] using the rotation transpose."""
-    out = np.zeros_like(T)
-    Rt = np.swapaxes(T[..., :3, :3], -1, -2)
-    out[..., :3, :3] = Rt
-    out[..., :3, 3] = -(Rt @ T[..., :3, 3:4])[..., 0]
-    out[..., 3, 3] = 1.0
-    return out
-
-
 def _relation_errors(E: np.ndarray, relation: str) -> np.ndarray:
     if relation == "trans":
         return np.linalg.norm(E[:, :3, 3], axis=1)
@@ -189,7 +171,7 @@ def ape_errors(ref: Trajectory, est: Trajectory, relation: str = "trans") -> np.
     """Absolute pose errors of associated, aligned trajectories."""
     if relation == "trans":
         return np.linalg.norm(est.positions - ref.positions, axis=1)
-    E = _inv(est.poses) @ ref.poses
+    E = invert_pose(est.poses) @ ref.poses
     return _relation_errors(E, relation)
 
 
@@ -232,7 +214,7 @@ def rpe_pairs(poses: np.ndarray, delta: float, unit: str = "frames", all_pairs: 
         dl = np.deg2rad(delta) if unit == "deg" else float(delta)
         if not (0.0 <= dl <= np.pi):
             raise DmVoError(f"RPE: delta angle must be within [0, 180] deg, got {delta} {unit}")
-        rel = _inv(poses[:-1]) @ poses[1:]
+        rel = invert_pose(poses[:-1]) @ poses[1:]
         steps = rotation_angle(rel[:, :3, :3]) if len(rel) else np.zeros(0)
         if all_pairs:
             tol = dl * rel_tol
@@ -258,9 +240,9 @@ def rpe_pairs(poses: np.ndarray, delta: float, unit: str = "frames", all_pairs: 
 def rpe_errors(ref: Trajectory, est: Trajectory, pairs: list[tuple[int, int]], relation: str = "trans") -> np.ndarray:
     i = np.array([p[0] for p in pairs])
     j = np.array([p[1] for p in pairs])
-    Q = _inv(ref.poses[i]) @ ref.poses[j]
-    P = _inv(est.poses[i]) @ est.poses[j]
-    return _relation_errors(_inv(Q) @ P, relation)
+    Q = invert_pose(ref.poses[i]) @ ref.poses[j]
+    P = invert_pose(est.poses[i]) @ est.poses[j]
+    return _relation_errors(invert_pose(Q) @ P, relation)
 
 
 def _finite(traj: Trajectory) -> np.ndarray:

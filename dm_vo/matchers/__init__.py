@@ -12,18 +12,7 @@ import inspect
 
 from dm_vo.errors import DmVoError
 from dm_vo.matchers.base import Matcher, Matches
-
-# name -> "module:class"
-REGISTRY: dict[str, str] = {
-    "deepmatcher": "dm_vo.matchers.deepmatcher:DeepMatcherMatcher",
-    "sift": "dm_vo.matchers.sift:SiftMatcher",
-    "orb": "dm_vo.matchers.orb:OrbMatcher",
-    "xfeat": "dm_vo.matchers.xfeat:XFeatMatcher",
-}
-
-
-def available_matchers() -> list[str]:
-    return sorted([*REGISTRY, "auto"])
+from dm_vo.matchers.registry import REGISTRY, available_matchers
 
 
 def create_matcher(name: str, **options) -> Matcher:

@@ -97,7 +97,7 @@ def choose_matcher(requested: str | None) -> MatcherChoice:
     """Resolve ``requested`` (None or "auto": the automatic choice; any other name is kept as asked)."""
     requested = requested or AUTO
     if requested != AUTO:
-        from dm_vo.matchers import REGISTRY, available_matchers
+        from dm_vo.matchers.registry import REGISTRY, available_matchers
 
         if requested not in REGISTRY:
             raise DmVoError(f"unknown matcher '{requested}'; choose one of {', '.join(available_matchers())}")

@@ -1,5 +1,9 @@
 """Precision and recall of ``Localizer`` on held-out and adversarial queries (``python -m apps.eval_reloc``).
 
+Protocols (a map, its held-out queries and the adversarial sets built from them): ``synthetic_protocol``
+(rendered sequences, RGB-D and monocular maps), ``tum_protocol`` (TUM fr1 xyz), ``sevenscenes_protocol``
+(7-Scenes stairs); each returns ``{protocol: {config name: [Answer]}}`` for ``summarize``.
+
 A query has a ground-truth pose (held-out frames, and frames given wrong intrinsics: a correct pose is still
 possible) or none (mirrored images, other scenes, noise: every "localized" answer is wrong). An answer is correct
 within ``CORRECT`` (25 cm, 5 deg) and wrong otherwise. Precision is correct / localized over every query of a set,
@@ -17,7 +21,7 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-from dm_vo.transforms import rotation_angle_deg
+from dm_vo.geometry.transforms import rotation_angle_deg
 from dm_vo.types import Frame, Intrinsics
 
 CORRECT = (0.25, 5.0)  # metres, degrees
@@ -142,3 +146,67 @@ def _row(items: list[Answer]) -> dict:
         "median_r_deg": float(np.median([a.r_err for a in correct])) if correct else None,
         "seconds_per_query": float(np.mean([a.seconds for a in items])) if items else None,
     }
+
+
+Progress = Callable[[int], None]  # called with the number of queries a protocol adds, then with 0 after each one
+
+
+def evaluate_protocol(name: str, map_frames: list[Frame], held_out: list[Frame],
+                      others: Iterable[tuple[str, np.ndarray]], matcher, configs: dict, workdir: Path,
+                      progress: Progress | None = None) -> dict[str, list[Answer]]:
+    """Build a map of ``map_frames`` in ``workdir`` and answer the query sets with every config (``run_queries``)."""
+    from dm_vo.mapdb import MapWriter
+    from dm_vo.reloc.mapping import build_map
+
+    path = Path(workdir) / f"{name}.db"
+    with MapWriter(path, meta={"pose_source": "gt"}) as w:
+        build_map(map_frames, w, matcher)
+    queries = query_sets(held_out, map_frames, others)
+    if progress:
+        progress(len(queries))
+    return run_queries(path, queries, matcher, configs, progress=(lambda: progress(0)) if progress else None)
+
+
+def synthetic_protocol(seeds: list[int], n_frames: int, size: tuple[int, int], effects: bool, matcher, configs: dict,
+                       workdir: Path, progress: Progress | None = None) -> dict[str, dict[str, list[Answer]]]:
+    """For each seed a rendered sequence: the map holds the even frames (RGB-D map from depth, monocular map from
+    triangulation), the queries are the odd frames; other scenes are frames of seed + 100."""
+    from dm_vo.synth.generate import generate_sequence
+
+    answers: dict[str, dict[str, list]] = {"rgbd": {}, "mono": {}}
+    for seed in seeds:
+        opts = dict(textures="procedural", fps=6, clean=not effects, motion_blur=0.3 if effects else 0.0)
+        frames = generate_sequence(n_frames, size=size, seed=seed, **opts)
+        others = [(f"seed{seed + 100}-{f.index}", f.image) for f in generate_sequence(4, size=size, seed=seed + 100, **opts)]
+        for kind in ("rgbd", "mono"):
+            mapped = frames[0::2] if kind == "rgbd" else [dataclasses.replace(f, depth=None) for f in frames[0::2]]
+            for cfg_name, a in evaluate_protocol(f"synth-{seed}-{kind}", mapped, frames[1::2], others, matcher,
+                                                 configs, workdir, progress).items():
+                answers[kind].setdefault(cfg_name, []).extend(a)
+    return {f"synthetic {k}": v for k, v in answers.items()}
+
+
+def tum_protocol(root: Path, matcher, configs: dict, workdir: Path, other_scenes: Iterable[tuple[str, Path, str | None, int]] = (),
+                 progress: Progress | None = None) -> dict[str, dict[str, list[Answer]]]:
+    """TUM fr1 xyz: an RGB-D map from the first half (every 6th frame), queries every 6th frame of the second half;
+    other scenes: every ``step``-th frame of each (name, folder, intrinsics or None, step) in ``other_scenes``."""
+    from dm_vo.sources import open_source
+
+    frames = [f for f in open_source(root) if f.gt_pose is not None]
+    half = len(frames) // 2
+    others = []
+    for name, path, intrinsics, step in other_scenes:
+        src = open_source(path, intrinsics=intrinsics) if intrinsics else open_source(path)
+        others += [(f"{name}-{f.index}", f.image) for f in list(src)[::step]]
+    return {"TUM fr1 xyz": evaluate_protocol("tum", frames[:half:6], frames[half::6], others, matcher, configs,
+                                             workdir, progress)}
+
+
+def sevenscenes_protocol(root: Path, matcher, configs: dict, workdir: Path,
+                         progress: Progress | None = None) -> dict[str, dict[str, list[Answer]]]:
+    """7-Scenes stairs: the map from sequences 2 and 3, queries from 1 and 4."""
+    from dm_vo.sources.sevenscenes import SevenScenesSource
+
+    return {"7-Scenes stairs": evaluate_protocol("7scenes", list(SevenScenesSource(root, [2, 3])),
+                                                 list(SevenScenesSource(root, [1, 4])), [], matcher, configs,
+                                                 workdir, progress)}

@@ -90,3 +90,12 @@ def global_descriptor(image: np.ndarray) -> np.ndarray:
     if not np.any(pyr) and not np.any(tiny):
         return np.zeros(DESCRIPTOR_DIM, np.float32)
     return _l2(np.concatenate([pyr, _TINY_WEIGHT * tiny])).astype(np.float32)
+
+
+def is_blank(image: np.ndarray, min_std: float) -> bool:
+    """Whether ``image`` has too little texture to retrieve or match anything (grey-level std below ``min_std``,
+    or almost no local gradient: a smooth ramp or two flat halves are still featureless)."""
+    gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    small = cv2.resize(gray, (160, 120), interpolation=cv2.INTER_AREA).astype(np.float32)
+    lap = cv2.Laplacian(small, cv2.CV_32F)
+    return float(small.std()) < min_std or float(np.abs(lap).mean()) < 0.05 * min_std

@@ -1,9 +1,9 @@
 """2D-3D localization of a query image against a map's keyframes.
 
-Detector-free matchers give different keypoints for every image pair, so there are no persistent 2D-3D tracks.
-Instead each retrieved keyframe is matched to the query and its matched pixels are lifted to 3-D on the spot:
-from the keyframe's depth image (RGB-D maps) or from the keyframe's sparse triangulated points near the matched
-pixel (monocular maps). The query pose then follows from ``cv2.solvePnPRansac`` + ``cv2.solvePnPRefineLM``.
+Retrieval (``retrieval.KeyframeIndex`` over the map's descriptors), then each retrieved keyframe is matched to the
+query, its matched pixels lifted to 3-D (``keyframe_geometry``: its depth image or its sparse triangulated points)
+and the query pose solved by PnP RANSAC + LM (``verify.pnp_gate``); the best answers then go through the
+independent checks of ``verify``.
 """
 
 from __future__ import annotations
@@ -14,19 +14,19 @@ from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
-import cv2
 import numpy as np
-from scipy.spatial import cKDTree
 
 from dm_vo.config_merge import FRACTION, NON_NEGATIVE, POSITIVE, Range, at_least, between, merge_config
 from dm_vo.errors import DmVoError
 from dm_vo.geometry.pnp import PnPConfig, PnPResult, reprojection_errors, solve_pnp
+from dm_vo.geometry.transforms import invert_pose, make_pose, rot_to_quat
 from dm_vo.matchers.base import Matcher
-from dm_vo.reloc.descriptor import global_descriptor
-from dm_vo.reloc.retrieval import Candidate, KeyframeIndex
-from dm_vo.reloc.verify import (Check, agreement_check, ambiguous_focal_check, covisible_keyframes, facing_check,
-                                focal_check, inliers_at_focal, mirror_check, off_plane_check, spread_check)
-from dm_vo.transforms import invert_pose, make_pose, rot_to_quat
+from dm_vo.reloc.descriptor import global_descriptor, is_blank
+from dm_vo.reloc.keyframe_geometry import KeyframeGeometry, LiftConfig
+from dm_vo.reloc.retrieval import Candidate, KeyframeIndex, verify_in_order
+from dm_vo.reloc.verify import (Check, PnPGate, agreement_check, ambiguous_focal_check, covisible_keyframes,
+                                facing_check, focal_check, inliers_at_focal, mirror_check, off_plane_check, pnp_gate,
+                                spread_check)
 from dm_vo.types import Intrinsics
 
 
@@ -43,17 +43,18 @@ class LocalizerConfig:
     ransac_iters: int = 3000
     ransac_confidence: float = 0.9999
     max_reproj_rms_px: float = 3.0  # at 640 px width, over the final inliers
-    point_radius_px: float = 4.0  # monocular maps: a matched pixel takes the depth of stored points this close
-    depth_min: float = 0.05
-    depth_max: float = 100.0
-    depth_edge_rel: float = 0.05  # reject depth samples whose 3x3 neighbourhood spreads more than this (edges)
+    # lifting matched keyframe pixels to 3-D (dm_vo/reloc/keyframe_geometry.py)
+    point_radius_px: float = LiftConfig.point_radius_px  # monocular maps: depth of stored points this close
+    depth_min: float = LiftConfig.depth_min
+    depth_max: float = LiftConfig.depth_max
+    depth_edge_rel: float = LiftConfig.depth_edge_rel  # reject depth whose 3x3 neighbourhood spreads more (edges)
     min_texture_std: float = 3.0  # grey-level std below which the query is called blank
     early_accept_inliers: int = 200  # stop verifying further candidates once one has this many inliers
     feature_cache: int = 64  # keyframe features kept in memory
     # Independent checks of a PnP answer (dm_vo/reloc/verify.py; docs/relocalization.md says why each exists)
     verify: bool = True  # False: the bare PnP decision (for before/after comparisons only)
     verify_candidates: int = 2  # PnP answers (most inliers first) put through the checks before giving up
-    normal_radius_px: float = 6.0  # surface normals from neighbours this far apart (at 640 px width)
+    normal_radius_px: float = LiftConfig.normal_radius_px  # surface normals from neighbours this far (640 px)
     min_front_fraction: float = 0.5  # inliers whose surface the query must see from the front
     min_normals: int = 10  # fewer inliers with a known normal: the surface-side check is skipped
     min_inlier_area: float = 0.04  # convex hull of the inliers / query image area
@@ -90,6 +91,10 @@ class LocalizerConfig:
     @classmethod
     def from_mapping(cls, values: dict | None, where: str = "config") -> "LocalizerConfig":
         return merge_config(cls(), dict(values or {}), where, "relocalization option")
+
+    def pnp_gate(self) -> PnPGate:
+        return PnPGate(self.min_inliers, self.min_inlier_ratio, self.ransac_px, self.ransac_iters,
+                       self.max_reproj_rms_px, self.ransac_confidence)
 
 
 @dataclass
@@ -130,118 +135,6 @@ class LocalizationResult:
         else:
             d["pose"] = None
         return d
-
-
-# ---------------------------------------------------------------------------------------------------------------
-# Lifting matched keyframe pixels to 3-D
-
-
-@dataclass
-class KeyframeGeometry:
-    """What is needed to lift a keyframe's pixels to 3-D: its pose, camera, and dense depth or sparse points."""
-
-    id: int
-    pose: np.ndarray  # 4x4 camera-to-world
-    intrinsics: Intrinsics
-    depth: np.ndarray | None = None  # float32 metres, registered to the image (any resolution)
-    point_uv: np.ndarray | None = None  # [P,2] sparse points (monocular maps)
-    point_depth: np.ndarray | None = None  # [P]
-    _tree: cKDTree | None = field(default=None, repr=False)
-
-    @property
-    def has_3d(self) -> bool:
-        return self.depth is not None or (self.point_uv is not None and len(self.point_uv) > 0)
-
-    def lift(self, uv: np.ndarray, cfg: LocalizerConfig) -> tuple[np.ndarray, np.ndarray]:
-        """3-D points in the keyframe CAMERA frame for pixels ``uv`` [N,2], and a validity mask [N]."""
-        uv = np.asarray(uv, np.float64).reshape(-1, 2)
-        if self.depth is not None:
-            z, valid = _sample_depth(self.depth, uv, self.intrinsics, cfg)
-        elif self.point_uv is not None and len(self.point_uv):
-            z, valid = self._sparse_depth(uv, cfg)
-        else:
-            return np.zeros((len(uv), 3)), np.zeros(len(uv), bool)
-        rays = _unproject(uv, self.intrinsics)
-        return rays * z[:, None], valid
-
-    def _sparse_depth(self, uv: np.ndarray, cfg: LocalizerConfig) -> tuple[np.ndarray, np.ndarray]:
-        if self._tree is None:
-            self._tree = cKDTree(np.asarray(self.point_uv, np.float64))
-        k = min(3, len(self.point_uv))
-        dist, idx = self._tree.query(uv, k=k, distance_upper_bound=cfg.point_radius_px)
-        dist, idx = dist.reshape(len(uv), k), idx.reshape(len(uv), k)
-        found = np.isfinite(dist)
-        safe_idx = np.where(found, idx, 0)
-        d = np.where(found, np.asarray(self.point_depth, np.float64)[safe_idx], np.nan)
-        any_found = found.any(axis=1)
-        d_fill = np.where(found, d, np.where(any_found[:, None], d[np.arange(len(d)), found.argmax(1)][:, None], 1.0))
-        z = np.median(d_fill, axis=1)  # neighbours missing take the nearest one's depth: median of what was found
-        spread = d_fill.max(axis=1) - d_fill.min(axis=1)
-        valid = any_found & (spread <= cfg.depth_edge_rel * 2 * z) & (z > 0)
-        z = np.where(any_found, z, 0.0)
-        return z, valid
-
-    def normals(self, uv: np.ndarray, cfg: LocalizerConfig) -> np.ndarray:
-        """Unit surface normals [N,3] (keyframe camera frame, facing the keyframe) at pixels ``uv``; NaN where the
-        local surface is unknown. Dense depth: cross product of lifted neighbours ``normal_radius_px`` away (at 640
-        px width); sparse points: the least-spread direction of the stored points around the pixel."""
-        uv = np.asarray(uv, np.float64).reshape(-1, 2)
-        out = np.full((len(uv), 3), np.nan)
-        if self.depth is not None:
-            r = max(1.0, cfg.normal_radius_px * self.intrinsics.width / 640.0)
-            lifted = [self.lift(uv + np.array(o), cfg) for o in ((r, 0), (-r, 0), (0, r), (0, -r))]
-            ok = np.logical_and.reduce([v for _, v in lifted])
-            n = np.cross(lifted[0][0] - lifted[1][0], lifted[2][0] - lifted[3][0])
-            out[ok] = n[ok]
-        elif self.point_uv is not None and len(self.point_uv) >= 4:
-            if self._tree is None:
-                self._tree = cKDTree(np.asarray(self.point_uv, np.float64))
-            P = _unproject(np.asarray(self.point_uv, np.float64), self.intrinsics) * np.asarray(self.point_depth)[:, None]
-            k = min(8, len(self.point_uv))
-            radius = 4 * cfg.normal_radius_px * self.intrinsics.width / 640.0
-            dist, idx = self._tree.query(uv, k=k, distance_upper_bound=radius)
-            for i in range(len(uv)):
-                sel = idx[i][np.isfinite(dist[i])]
-                if len(sel) < 4:
-                    continue
-                Q = P[sel] - P[sel].mean(0)
-                _, sv, vt = np.linalg.svd(Q, full_matrices=False)
-                if sv[1] > 0 and sv[2] < 0.3 * sv[1]:  # the neighbours span a plane, not a line or a blob
-                    out[i] = vt[2]
-        norm = np.linalg.norm(out, axis=1, keepdims=True)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            out = out / norm
-        X = self.lift(uv, cfg)[0]
-        flip = np.einsum("ij,ij->i", np.nan_to_num(out), X) > 0  # the keyframe (at its origin) sees the front side
-        out[flip] *= -1
-        return out
-
-
-def _unproject(uv: np.ndarray, K: Intrinsics) -> np.ndarray:
-    """Rays with z = 1 for pixels of a camera (undistorting first when the camera has distortion)."""
-    if K.dist is not None:
-        n = cv2.undistortPoints(uv.reshape(-1, 1, 2), K.K, np.asarray(K.dist)).reshape(-1, 2)
-    else:
-        n = np.stack([(uv[:, 0] - K.cx) / K.fx, (uv[:, 1] - K.cy) / K.fy], 1)
-    return np.concatenate([n, np.ones((len(uv), 1))], 1)
-
-
-def _sample_depth(depth: np.ndarray, uv: np.ndarray, K: Intrinsics, cfg: LocalizerConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Nearest depth at image pixels ``uv``; invalid at holes, out of range, or at depth discontinuities."""
-    h, w = depth.shape[:2]
-    sx, sy = w / K.width, h / K.height
-    du = np.rint((uv[:, 0] + 0.5) * sx - 0.5).astype(int)
-    dv = np.rint((uv[:, 1] + 0.5) * sy - 0.5).astype(int)
-    inside = (du >= 1) & (du < w - 1) & (dv >= 1) & (dv < h - 1)
-    du, dv = np.clip(du, 1, w - 2), np.clip(dv, 1, h - 2)
-    patch = np.stack([depth[dv + j, du + i] for j in (-1, 0, 1) for i in (-1, 0, 1)], 1).astype(np.float64)
-    z = patch[:, 4]
-    valid = inside & (z >= cfg.depth_min) & (z <= cfg.depth_max)
-    # Only measured neighbours count (sensor holes are common beside edges); a spread means an occlusion edge.
-    nb = np.where(patch > 0, patch, z[:, None])
-    valid &= (nb.max(1) - nb.min(1)) <= cfg.depth_edge_rel * np.maximum(z, 1e-9)
-    valid &= (patch > 0).sum(1) >= 5
-    return z, valid
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -288,14 +181,6 @@ def check_intrinsics(K: Intrinsics, where: str = "intrinsics") -> None:
         )
 
 
-def is_blank(image: np.ndarray, min_std: float) -> bool:
-    gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-    small = cv2.resize(gray, (160, 120), interpolation=cv2.INTER_AREA).astype(np.float32)
-    # Local texture, not just global contrast: a smooth gradient or two flat halves are still featureless.
-    lap = cv2.Laplacian(small, cv2.CV_32F)
-    return float(small.std()) < min_std or float(np.abs(lap).mean()) < 0.05 * min_std
-
-
 class Localizer:
     """Localize query images against a map (``MapReader``): retrieve top-k keyframes, match, lift, PnP."""
 
@@ -303,6 +188,7 @@ class Localizer:
         self.reader = reader
         self.matcher = matcher
         self.cfg = config or LocalizerConfig()
+        self.gate = self.cfg.pnp_gate()
         self.index = KeyframeIndex.from_map(reader) if len(reader) else KeyframeIndex()
         self._cache: OrderedDict[int, tuple[Any, KeyframeGeometry]] = OrderedDict()
         self._kf_intrinsics: dict[int, Intrinsics] = {}
@@ -375,19 +261,13 @@ class Localizer:
         if not candidates:
             return LocalizationResult(False, "no keyframe resembles the query (retrieval found no candidate)")
         qfeats = self.matcher.extract(image)
-        thr = cfg.ransac_px * w / 640.0
+        thr = self.gate.threshold_px(w)
         self._pairs = {}  # this query's 2D-3D matches per keyframe
-        answers: list[tuple[LocalizationResult, PnPResult]] = []
-        best: LocalizationResult | None = None
-        for cand in candidates:
-            r, pnp = self._verify(qfeats, cand, K, thr)
-            if r.localized:
-                answers.append((r, pnp))
-            if best is None or (r.localized, r.inliers) > (best.localized, best.inliers):
-                best = r
-            if best.localized and best.inliers >= cfg.early_accept_inliers:
-                break
-        assert best is not None
+        results = [r for _, r in verify_in_order(
+            candidates, lambda c: self._verify(qfeats, c.keyframe_id, K),
+            stop=lambda r: r[0].localized and r[0].inliers >= cfg.early_accept_inliers)]
+        best = max((r for r, _ in results), key=lambda r: (r.localized, r.inliers))  # the first of equals
+        answers = [(r, pnp) for r, pnp in results if r.localized]
         if cfg.verify and answers:
             answers.sort(key=lambda a: -a[0].inliers)
             checked = []
@@ -408,43 +288,28 @@ class Localizer:
             if not geo.has_3d or len(m) == 0:
                 self._pairs[kf_id] = (np.zeros((0, 3)), np.zeros((0, 2)), np.zeros((0, 2)), len(m))
             else:
-                Xc, valid = geo.lift(m.kpts1, self.cfg)
-                Xw = Xc[valid] @ geo.pose[:3, :3].T + geo.pose[:3, 3]
+                Xw, valid = geo.lift_world(m.kpts1, self.cfg)
                 kuv = np.asarray(m.kpts1, np.float64)[valid]
                 self._pairs[kf_id] = (Xw, np.asarray(m.kpts0, np.float64)[valid], kuv, len(m))
         return self._pairs[kf_id]
 
-    def _verify(self, qfeats: Any, cand: Candidate, K: Intrinsics, thr: float) -> tuple[LocalizationResult, PnPResult]:
-        cfg = self.cfg
-        _, geo = self._keyframe(cand.keyframe_id)
-        Xw, uv, _, n = self._matches_3d(qfeats, cand.keyframe_id)
-        base = dict(keyframe_id=cand.keyframe_id, matches=n)
-        none = PnPResult(False)
+    def _verify(self, qfeats: Any, kf_id: int, K: Intrinsics) -> tuple[LocalizationResult, PnPResult]:
+        """The PnP gate on the query's matches with keyframe ``kf_id``: an answer (before the checks) or why not."""
+        _, geo = self._keyframe(kf_id)
+        Xw, uv, _, n = self._matches_3d(qfeats, kf_id)
         if not geo.has_3d:
-            return LocalizationResult(False, f"keyframe {cand.keyframe_id} has neither depth nor triangulated points", **base), none
-        if n < cfg.min_inliers:
-            return LocalizationResult(False, f"too few matches ({n} < {cfg.min_inliers}) with the best keyframes", **base), none
-        nv = len(Xw)
-        if nv < cfg.min_inliers:
-            return LocalizationResult(
-                False, f"too few matches with 3-D ({nv} of {n}, need {cfg.min_inliers}) on keyframe {cand.keyframe_id}", **base
-            ), none
-        pnp = solve_pnp(Xw, uv, K, self._pnp_config(thr))
-        if not pnp.ok:
-            return LocalizationResult(
-                False, f"PnP RANSAC found no consistent pose on keyframe {cand.keyframe_id} ({nv} 2D-3D matches: {pnp.reason})", **base
-            ), none
-        n_inl = pnp.num_inliers
-        ratio = n_inl / max(1, nv)
-        conf = confidence_score(n_inl, ratio, cfg.min_inliers)
-        out = dict(inliers=n_inl, inlier_ratio=ratio, reproj_error_px=pnp.rms_px, confidence=conf, **base)
-        if ratio < cfg.min_inlier_ratio:  # a pose that failed verification is not an answer: no pose
-            return LocalizationResult(
-                False, f"inlier ratio too low ({ratio:.2f} < {cfg.min_inlier_ratio}) on keyframe {cand.keyframe_id}", **out
-            ), pnp
-        if pnp.rms_px > cfg.max_reproj_rms_px * K.width / 640.0:
-            return LocalizationResult(False, f"reprojection error too high ({pnp.rms_px:.2f} px rms)", **out), pnp
-        return LocalizationResult(True, "ok", pose=invert_pose(make_pose(pnp.R, pnp.t)), **out), pnp
+            reason = f"keyframe {kf_id} has neither depth nor triangulated points"
+            return LocalizationResult(False, reason, keyframe_id=kf_id, matches=n), PnPResult(False)
+        v = pnp_gate(Xw, uv, n, K, self.gate, kf_id)
+        if not v.pnp.ok:
+            return LocalizationResult(False, v.reason, keyframe_id=kf_id, matches=n), v.pnp
+        n_inl = v.pnp.num_inliers
+        conf = confidence_score(n_inl, v.inlier_ratio, self.cfg.min_inliers)
+        r = LocalizationResult(v.ok, v.reason or "ok", inliers=n_inl, inlier_ratio=v.inlier_ratio,
+                               reproj_error_px=v.pnp.rms_px, confidence=conf, keyframe_id=kf_id, matches=n)
+        if v.ok:  # a pose that failed the gate is not an answer: no pose
+            r.pose = invert_pose(make_pose(v.pnp.R, v.pnp.t))
+        return r, v.pnp
 
     def _check(self, r: LocalizationResult, pnp: PnPResult, qfeats: Any, image: np.ndarray, K: Intrinsics,
                thr: float) -> LocalizationResult:
@@ -458,12 +323,12 @@ class Localizer:
         checks = [spread_check(ui, K.width, K.height, cfg.min_inlier_area)]
         normals_w = geo.normals(kuv[inl], cfg) @ geo.pose[:3, :3].T  # the keyframe's surfaces, in the world
         checks.append(facing_check(normals_w, Xi, r.pose[:3, 3], cfg.min_front_fraction, cfg.min_normals))
-        checks += self._focal_checks(Xw, uv, K, thr, r.inliers)
+        checks += self._focal_checks(Xw, uv, K, r.inliers)
         if cfg.second_view:
             checks.append(self._second_view(Xi, pnp, qfeats, K, thr, r.keyframe_id))
         checks.append(self._off_plane(Xi, pnp, K, thr, r.pose[:3, 3]))
         if cfg.mirror_check:
-            checks.append(mirror_check(r.inliers, self._mirrored_inliers(image, K, thr, r.keyframe_id), cfg.mirror_max_ratio))
+            checks.append(mirror_check(r.inliers, self._mirrored_inliers(image, K, r.keyframe_id), cfg.mirror_max_ratio))
         r.checks = checks
         failed = [c for c in checks if not c.passed]
         second = next((c for c in checks if c.name == "second_view" and not c.skipped), None)
@@ -477,9 +342,9 @@ class Localizer:
             r.warnings.append("no second keyframe sees the matched points: the pose was checked on one keyframe only")
         return r
 
-    def _focal_checks(self, Xw: np.ndarray, uv: np.ndarray, K: Intrinsics, thr: float, n_given: int) -> list[Check]:
+    def _focal_checks(self, Xw: np.ndarray, uv: np.ndarray, K: Intrinsics, n_given: int) -> list[Check]:
         cfg = self.cfg
-        pc = self._quick_pnp_config(thr)
+        pc = self._quick_pnp_config(K.width)
         steps = int(round(math.log(max(cfg.focal_search, 1.0)) / math.log(math.sqrt(2))))
         counts = {1.0: n_given}
         for k in [*range(-steps, 0), *range(1, steps + 1)]:
@@ -525,7 +390,7 @@ class Localizer:
         tol = self.cfg.plane_tol_rel * float(np.median(np.linalg.norm(Xi - centre, axis=1)))
         return off_plane_check(Xi, X, agree, tol, self.cfg.min_off_plane, self.cfg.off_plane_min_rel)
 
-    def _mirrored_inliers(self, image: np.ndarray, K: Intrinsics, thr: float, kf_id: int) -> int:
+    def _mirrored_inliers(self, image: np.ndarray, K: Intrinsics, kf_id: int) -> int:
         """Most PnP inliers of the horizontally mirrored query (camera with the mirrored principal point) against
         the answer's keyframe and the keyframe the mirrored image retrieves best."""
         flipped = np.ascontiguousarray(image[:, ::-1])
@@ -539,11 +404,10 @@ class Localizer:
             m = self.matcher.match_features(feats, kfeats)
             if len(m) < self.cfg.min_inliers or not geo.has_3d:
                 continue
-            Xc, valid = geo.lift(m.kpts1, self.cfg)
+            Xw, valid = geo.lift_world(m.kpts1, self.cfg)
             if valid.sum() < self.cfg.min_inliers:
                 continue
-            Xw = Xc[valid] @ geo.pose[:3, :3].T + geo.pose[:3, 3]
-            pnp = solve_pnp(Xw, m.kpts0[valid], Km, self._pnp_config(thr))  # as the answer was: a fair comparison
+            pnp = solve_pnp(Xw, m.kpts0[valid], Km, self.gate.pnp_config(K.width))  # as the answer was: fair
             best = max(best, pnp.num_inliers if pnp.ok else 0)
         return best
 
@@ -552,10 +416,7 @@ class Localizer:
             self._kf_intrinsics[kf_id] = self.reader.keyframe(kf_id).intrinsics
         return self._kf_intrinsics[kf_id]
 
-    def _quick_pnp_config(self, thr: float) -> PnPConfig:
-        """For the alternative hypotheses (other focal, mirrored image): inlier counts, not a final pose."""
-        return dataclasses.replace(self._pnp_config(thr), iterations=min(500, self.cfg.ransac_iters), ransac_max_points=200)
-
-    def _pnp_config(self, thr: float) -> PnPConfig:
-        c = self.cfg
-        return PnPConfig(reproj_px=thr, iterations=c.ransac_iters, confidence=c.ransac_confidence, min_inliers=c.min_inliers)
+    def _quick_pnp_config(self, width: int) -> PnPConfig:
+        """For the alternative hypotheses (other focal): inlier counts, not a final pose."""
+        return dataclasses.replace(self.gate.pnp_config(width), iterations=min(500, self.cfg.ransac_iters),
+                                   ransac_max_points=200)

@@ -1,10 +1,11 @@
 """Loop-closure detection for the VO frontend: the relocalization machinery applied to the keyframe stream.
 
-For every new keyframe, ``LoopDetector.propose`` retrieves similar OLD keyframes (skipping the most recent ones,
-which VO already connects), matches them with the VO matcher, lifts the old keyframe's matched pixels to 3-D
-(its depth, or the sparse triangulated depth the frontend registered with ``add_points``; failing that the new
-keyframe's depth is used the other way round), and solves PnP. A verified pair becomes a
-``dm_vo.types.LoopConstraint`` with the relative pose between the two keyframes, for a robust factor in the graph.
+For every new keyframe, ``RetrievalLoopDetector.propose`` retrieves similar OLD keyframes (``retrieval``,
+skipping the most recent ones, which VO already connects), matches them with the VO matcher, lifts the old
+keyframe's matched pixels to 3-D (``keyframe_geometry``: its depth, or the sparse triangulated depth the frontend
+registered with ``add_points``; failing that the new keyframe's depth is used the other way round), and passes
+the PnP gate of ``verify``. A verified pair becomes a ``dm_vo.types.LoopConstraint`` with the relative pose
+between the two keyframes, for a robust factor in the graph.
 """
 
 from __future__ import annotations
@@ -16,12 +17,12 @@ import cv2
 import numpy as np
 
 from dm_vo.config_merge import FRACTION, NON_NEGATIVE, POSITIVE, at_least, between, merge_config
-from dm_vo.geometry.pnp import PnPConfig, solve_pnp
+from dm_vo.geometry.transforms import invert_pose, make_pose
 from dm_vo.matchers.base import Matcher
-from dm_vo.reloc.descriptor import global_descriptor
-from dm_vo.reloc.localizer import KeyframeGeometry, LocalizerConfig, is_blank
+from dm_vo.reloc.descriptor import global_descriptor, is_blank
+from dm_vo.reloc.keyframe_geometry import KeyframeGeometry, LiftConfig
 from dm_vo.reloc.retrieval import KeyframeIndex
-from dm_vo.transforms import invert_pose, make_pose
+from dm_vo.reloc.verify import PnPGate, pnp_gate
 from dm_vo.types import Frame, LoopConstraint
 
 
@@ -54,6 +55,10 @@ class LoopConfig:
     def from_mapping(cls, values: dict | None, where: str = "config") -> "LoopConfig":
         return merge_config(cls(), dict(values or {}), where, "loop-closure option")
 
+    def pnp_gate(self) -> PnPGate:
+        return PnPGate(self.min_inliers, self.min_inlier_ratio, self.ransac_px, self.ransac_iters,
+                       self.max_reproj_rms_px)
+
 
 @dataclass
 class _Entry:
@@ -61,8 +66,9 @@ class _Entry:
     geo: KeyframeGeometry  # pose = identity: 3-D is lifted in the keyframe's own camera frame
 
 
-class LoopDetector:
-    """Keeps descriptors, matcher features and depth of past keyframes; proposes verified loop constraints."""
+class RetrievalLoopDetector:
+    """Keeps descriptors, matcher features and depth of past keyframes; proposes loop constraints that retrieval
+    found and the PnP gate verified (the ``loop_detector`` a ``dm_vo.frontend.Frontend`` takes)."""
 
     def __init__(self, matcher: Matcher, config: LoopConfig | None = None):
         self.matcher = matcher
@@ -70,7 +76,8 @@ class LoopDetector:
         self.index = KeyframeIndex()
         self._entries: dict[int, _Entry] = {}
         self._order: list[int] = []
-        self._lift_cfg = LocalizerConfig()
+        self._lift_cfg = LiftConfig()
+        self._gate = self.cfg.pnp_gate()
         self.stats = {"queries": 0, "candidates": 0, "verified": 0}
 
     def __len__(self) -> int:
@@ -91,35 +98,33 @@ class LoopDetector:
         g._tree = None
 
     def propose(self, kf_id: int, frame: Frame, feats: Any = None,
-                points: tuple[np.ndarray, np.ndarray] | None = None) -> list[LoopConstraint]:
+                points: tuple[np.ndarray, np.ndarray] | None = None,
+                descriptor: np.ndarray | None = None) -> list[LoopConstraint]:
         """Loop constraints between old keyframes and the new keyframe ``kf_id`` (best first), then remember it.
 
         ``feats``: the matcher's features of ``frame.image`` if the caller has them (else they are extracted).
         ``points``: sparse depth ``(uv [P,2], depth [P])`` of a monocular keyframe (same as ``add_points``).
+        ``descriptor``: its ``global_descriptor`` if the caller has it (the VO frontend's retrieval index does).
         Each constraint has ``kf_i`` = the old keyframe, ``kf_j`` = ``kf_id`` and ``pose_j = pose_i @ T_ij``.
         """
         cfg = self.cfg
         if feats is None:
             feats = self.matcher.extract(frame.image)
-        desc = global_descriptor(frame.image)
+        desc = global_descriptor(frame.image) if descriptor is None else descriptor
         entry = _Entry(feats, KeyframeGeometry(int(kf_id), np.eye(4), frame.intrinsics, self._small_depth(frame.depth)))
+        self._entries[int(kf_id)] = entry  # not yet in the index: it cannot retrieve itself
         if points is not None:
-            uv, z = np.asarray(points[0], np.float64).reshape(-1, 2), np.asarray(points[1], np.float64).reshape(-1)
-            keep = np.isfinite(z) & (z > 0)
-            entry.geo.point_uv, entry.geo.point_depth = uv[keep], z[keep]
+            self.add_points(kf_id, *points)
         out: list[LoopConstraint] = []
         if len(self._order) > cfg.skip_recent and not is_blank(frame.image, cfg.min_texture_std):
             self.stats["queries"] += 1
             recent = set(self._order[-cfg.skip_recent:]) if cfg.skip_recent > 0 else set()
-            for cand in self.index.query(desc, cfg.top_k, exclude=recent, min_score=cfg.min_score):
-                self.stats["candidates"] += 1
-                c = self._verify(cand.keyframe_id, self._entries[cand.keyframe_id], int(kf_id), entry)
-                if c is not None:
-                    out.append(c)
-            out.sort(key=lambda c: -c.inliers)
+            found = self.index.search(desc, cfg.top_k, lambda c: self._verify(c.keyframe_id, int(kf_id), entry),
+                                      exclude=recent, min_score=cfg.min_score)
+            self.stats["candidates"] += len(found)
+            out = sorted((c for _, c in found if c is not None), key=lambda c: -c.inliers)
             out = out[: cfg.max_proposals]
             self.stats["verified"] += len(out)
-        self._entries[int(kf_id)] = entry
         self._order.append(int(kf_id))
         self.index.add(int(kf_id), desc)
         return out
@@ -133,35 +138,25 @@ class LoopDetector:
             depth = cv2.resize(depth, (self.cfg.depth_max_width, max(1, round(h * s))), interpolation=cv2.INTER_NEAREST)
         return depth.astype(np.float16)
 
-    def verify_pair(self, kf_i: int, kf_j: int) -> LoopConstraint | None:
-        """Verify two remembered keyframes directly (for tests and diagnostics)."""
-        return self._verify(kf_i, self._entries[kf_i], kf_j, self._entries[kf_j])
-
-    def _verify(self, i: int, ei: _Entry, j: int, ej: _Entry) -> LoopConstraint | None:
-        cfg = self.cfg
+    def _verify(self, i: int, j: int, ej: _Entry) -> LoopConstraint | None:
+        """Old keyframe ``i`` against the new keyframe ``j``: a loop constraint if the PnP gate passes."""
+        ei = self._entries[i]
         m = self.matcher.match_features(ei.feats, ej.feats)  # kpts0 in keyframe i, kpts1 in keyframe j
-        if len(m) < cfg.min_inliers:
-            return None
         # 3-D from the old keyframe when it has any, else from the new one (then the PnP gives T_ij directly).
         if ei.geo.has_3d:
             X, valid = ei.geo.lift(m.kpts0, self._lift_cfg)
-            uv, K, invert = m.kpts1, ej.geo.intrinsics, True
+            uv, K, invert, kf_3d = m.kpts1, ej.geo.intrinsics, True, i
         elif ej.geo.has_3d:
             X, valid = ej.geo.lift(m.kpts1, self._lift_cfg)
-            uv, K, invert = m.kpts0, ei.geo.intrinsics, False
+            uv, K, invert, kf_3d = m.kpts0, ei.geo.intrinsics, False, j
         else:
             return None
-        if valid.sum() < cfg.min_inliers:
+        v = pnp_gate(X[valid], uv[valid], len(m), K, self._gate, kf_3d)
+        if not v.ok:
             return None
-        thr = cfg.ransac_px * K.width / 640.0
-        pnp = solve_pnp(X[valid], uv[valid], K, PnPConfig(reproj_px=thr, iterations=cfg.ransac_iters,
-                                                          confidence=0.9999, min_inliers=cfg.min_inliers))
-        if not pnp.ok:
-            return None
-        n = pnp.num_inliers
-        if n / valid.sum() < cfg.min_inlier_ratio or pnp.rms_px > cfg.max_reproj_rms_px * K.width / 640.0:
-            return None
-        T = make_pose(pnp.R, pnp.t)  # maps the 3-D keyframe's camera into the 2-D keyframe's camera
+        T = make_pose(v.pnp.R, v.pnp.t)  # maps the 3-D keyframe's camera into the 2-D keyframe's camera
         T_ij = invert_pose(T) if invert else T
-        shrink = float(np.sqrt(cfg.min_inliers / n))
-        return LoopConstraint(i, j, T_ij, sigma_rot=cfg.sigma_rot * shrink, sigma_trans=cfg.sigma_trans * shrink, inliers=n)
+        n = v.pnp.num_inliers
+        shrink = float(np.sqrt(self.cfg.min_inliers / n))
+        return LoopConstraint(i, j, T_ij, sigma_rot=self.cfg.sigma_rot * shrink, sigma_trans=self.cfg.sigma_trans * shrink,
+                              inliers=n)

@@ -14,10 +14,11 @@ import cv2
 import numpy as np
 
 from dm_vo.errors import DmVoError
+from dm_vo.geometry.transforms import invert_pose, orthonormalize
+from dm_vo.geometry.triangulate import triangulate_pair
 from dm_vo.mapdb import MapWriter
 from dm_vo.matchers.base import Matcher
 from dm_vo.reloc.descriptor import DESCRIPTOR_KIND, global_descriptor
-from dm_vo.transforms import invert_pose
 from dm_vo.types import Frame, Intrinsics
 
 
@@ -28,19 +29,6 @@ class MappingConfig:
     min_parallax_deg: float = 1.0
     max_reproj_px: float = 2.0  # at 640 px width
     min_depth_valid: float = 0.01  # fraction of valid depth pixels below which a depth map counts as absent
-
-
-def orthonormalize(T: np.ndarray) -> np.ndarray:
-    """Nearest proper rotation (SVD) for the 3x3 block: datasets store slightly non-orthonormal matrices."""
-    T = np.array(T, dtype=np.float64)
-    U, _, Vt = np.linalg.svd(T[:3, :3])
-    R = U @ Vt
-    if np.linalg.det(R) < 0:
-        U[:, -1] *= -1
-        R = U @ Vt
-    T[:3, :3] = R
-    T[3] = [0, 0, 0, 1]
-    return T
 
 
 def depth_on_colour_grid(depth: np.ndarray, K_depth: Intrinsics, K_colour: Intrinsics) -> np.ndarray:
@@ -55,45 +43,6 @@ def depth_on_colour_grid(depth: np.ndarray, K_depth: Intrinsics, K_colour: Intri
     map_x = (uu - Kc.cx) / Kc.fx * Kd.fx + Kd.cx
     map_y = (vv - Kc.cy) / Kc.fy * Kd.fy + Kd.cy
     return cv2.remap(depth.astype(np.float32), map_x, map_y, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-
-
-def _normalized(uv: np.ndarray, K: Intrinsics) -> np.ndarray:
-    pts = np.asarray(uv, np.float64).reshape(-1, 1, 2)
-    dist = None if K.dist is None else np.asarray(K.dist)
-    return cv2.undistortPoints(pts, K.K, dist).reshape(-1, 2)
-
-
-def triangulate_pair(
-    uv_a: np.ndarray, uv_b: np.ndarray, T_wa: np.ndarray, T_wb: np.ndarray, K_a: Intrinsics, K_b: Intrinsics,
-    min_parallax_deg: float, max_reproj_px: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Triangulate matched pixels of two posed cameras (camera-to-world ``T_wa``, ``T_wb``).
-
-    Returns world points [N,3] and a mask of the trustworthy ones (in front of both cameras, reprojection
-    error below ``max_reproj_px`` in both images, rays at least ``min_parallax_deg`` apart).
-    """
-    if len(uv_a) == 0:
-        return np.zeros((0, 3)), np.zeros(0, bool)
-    na, nb = _normalized(uv_a, K_a), _normalized(uv_b, K_b)
-    T_aw, T_bw = invert_pose(T_wa), invert_pose(T_wb)
-    Xh = cv2.triangulatePoints(T_aw[:3], T_bw[:3], na.T, nb.T)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        X = (Xh[:3] / Xh[3]).T
-    ok = np.all(np.isfinite(X), axis=1)
-    X = np.where(ok[:, None], X, 0.0)
-    Xa = X @ T_aw[:3, :3].T + T_aw[:3, 3]
-    Xb = X @ T_bw[:3, :3].T + T_bw[:3, 3]
-    ok &= (Xa[:, 2] > 1e-6) & (Xb[:, 2] > 1e-6)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ea = np.linalg.norm(Xa[:, :2] / Xa[:, 2:3] - na, axis=1) * K_a.fx
-        eb = np.linalg.norm(Xb[:, :2] / Xb[:, 2:3] - nb, axis=1) * K_b.fx
-    ok &= (ea < max_reproj_px) & (eb < max_reproj_px)
-    ra = X - T_wa[:3, 3]
-    rb = X - T_wb[:3, 3]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        cosang = np.sum(ra * rb, 1) / (np.linalg.norm(ra, axis=1) * np.linalg.norm(rb, axis=1))
-    ok &= np.degrees(np.arccos(np.clip(np.nan_to_num(cosang, nan=1.0), -1, 1))) >= min_parallax_deg
-    return X, ok
 
 
 @dataclass

@@ -1,13 +1,21 @@
-"""Keyframe retrieval: rank keyframes by global-descriptor similarity (cosine, descriptors are L2-normalised)."""
+"""Keyframe retrieval, the first half of every retrieve-and-verify loop (VO relocalization and segment
+reconnection, loop closure, ``dm-vo relocalize``): one descriptor per keyframe (``dm_vo.reloc.descriptor``) in a
+``KeyframeIndex``, keyframes ranked by cosine similarity (descriptors are L2-normalised), then verified in rank
+order by the caller's geometric test (``verify_in_order``; 2D-3D callers use ``dm_vo.reloc.verify.pnp_gate``).
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable, Iterable, TypeVar
 
 import numpy as np
 
 from dm_vo.errors import DmVoError
 from dm_vo.reloc.descriptor import DESCRIPTOR_DIM, DESCRIPTOR_KIND, global_descriptor
+
+
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -64,19 +72,39 @@ class KeyframeIndex:
             self._matrix = np.stack(self._descs)
         return self._matrix @ np.asarray(descriptor, np.float32).reshape(-1)
 
-    def query(self, descriptor: np.ndarray, k: int, exclude: set[int] | None = None, min_score: float = -1.0) -> list[Candidate]:
-        """The ``k`` most similar keyframes (best first), skipping ids in ``exclude`` and scores below ``min_score``."""
+    def query(self, descriptor: np.ndarray, k: int, exclude: set[int] | None = None, min_score: float = -1.0,
+              keep: Callable[[int], bool] | None = None) -> list[Candidate]:
+        """The ``k`` most similar keyframes (best first, ties in insertion order), skipping ids in ``exclude``, ids
+        ``keep`` refuses, and scores below ``min_score``."""
         s = self.scores(descriptor)
         order = np.argsort(-s, kind="stable")
         out: list[Candidate] = []
         for i in order:
+            if len(out) >= k:
+                break
             kf_id = self._ids[i]
             if exclude and kf_id in exclude:
                 continue
             if s[i] < min_score:
                 break
+            if keep is not None and not keep(kf_id):
+                continue
             out.append(Candidate(kf_id, float(s[i])))
-            if len(out) >= k:
-                break
         return out
+
+    def search(self, descriptor: np.ndarray, k: int, verify: Callable[[Candidate], T],
+               stop: Callable[[T], bool] | None = None, **query) -> list[tuple[Candidate, T]]:
+        """Retrieve-and-verify: ``query(descriptor, k, **query)``, then ``verify_in_order``."""
+        return verify_in_order(self.query(descriptor, k, **query), verify, stop)
+
+
+def verify_in_order(candidates: Iterable[Candidate], verify: Callable[[Candidate], T],
+                    stop: Callable[[T], bool] | None = None) -> list[tuple[Candidate, T]]:
+    """``verify`` each candidate in rank order, until ``stop`` accepts a result; the (candidate, result) pairs."""
+    out: list[tuple[Candidate, T]] = []
+    for cand in candidates:
+        out.append((cand, verify(cand)))
+        if stop is not None and stop(out[-1][1]):
+            break
+    return out
 

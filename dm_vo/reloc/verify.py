@@ -1,6 +1,8 @@
-"""Independent checks of a PnP answer before it is called "localized".
+"""2D-3D verification: the PnP gate every retrieved keyframe passes, then independent checks of a PnP answer
+before it is called "localized".
 
-PnP RANSAC only says that some pose reprojects enough matched 3-D points; a mirrored image of a wall (explained by
+``pnp_gate`` is the shared decision of relocalization and loop closure (RANSAC + LM on the matched keyframe pixels
+lifted to 3-D: enough inliers, inlier ratio, reprojection RMS). PnP RANSAC only says that some pose reprojects enough matched 3-D points; a mirrored image of a wall (explained by
 a camera behind the wall), wrong intrinsics (absorbed into a pose metres away), or repetitive structure all give
 such a pose. Each check below tests a property a true answer has and those answers lack. They are pure geometry
 (arrays in, ``Check`` out) so that each can be tested on its own; ``Localizer`` decides which evidence to collect.
@@ -13,8 +15,67 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from dm_vo.geometry.pnp import PnPConfig, reprojection_errors, solve_pnp
+from dm_vo.geometry.pnp import PnPConfig, PnPResult, reprojection_errors, solve_pnp
 from dm_vo.types import Intrinsics
+
+
+@dataclass(frozen=True)
+class PnPGate:
+    """Thresholds of the bare PnP decision; pixel values are at 640 px width (scaled with the 2-D image's width)."""
+
+    min_inliers: int
+    min_inlier_ratio: float
+    ransac_px: float
+    ransac_iters: int
+    max_reproj_rms_px: float
+    ransac_confidence: float = 0.9999
+
+    def threshold_px(self, width: int) -> float:
+        return self.ransac_px * width / 640.0
+
+    def pnp_config(self, width: int) -> PnPConfig:
+        return PnPConfig(reproj_px=self.threshold_px(width), iterations=self.ransac_iters,
+                         confidence=self.ransac_confidence, min_inliers=self.min_inliers)
+
+
+@dataclass
+class PnPVerdict:
+    """Outcome of ``pnp_gate``: ``reason`` says why not (empty when ``ok``); ``pnp`` is unset when PnP never ran."""
+
+    ok: bool
+    reason: str
+    pnp: PnPResult
+    matches: int  # matches of the pair
+    with_3d: int  # of them, lifted to 3-D
+
+    @property
+    def inlier_ratio(self) -> float:
+        return self.pnp.num_inliers / max(1, self.with_3d)
+
+
+def pnp_gate(points: np.ndarray, uv: np.ndarray, matches: int, K: Intrinsics, gate: PnPGate,
+             keyframe_id: int) -> PnPVerdict:
+    """PnP RANSAC + LM of 3-D ``points`` [N,3] (a keyframe's matched pixels, lifted) against their pixels ``uv``
+    [N,2] in the image of camera ``K``, out of ``matches`` matches with keyframe ``keyframe_id``; passes with at
+    least ``gate.min_inliers`` inliers, inlier ratio >= ``gate.min_inlier_ratio`` and RMS <= the gate's."""
+    n, nv = int(matches), len(points)
+    none = PnPResult(False)
+    if n < gate.min_inliers:
+        return PnPVerdict(False, f"too few matches ({n} < {gate.min_inliers}) with the best keyframes", none, n, nv)
+    if nv < gate.min_inliers:
+        return PnPVerdict(False, f"too few matches with 3-D ({nv} of {n}, need {gate.min_inliers}) on keyframe "
+                          f"{keyframe_id}", none, n, nv)
+    pnp = solve_pnp(points, uv, K, gate.pnp_config(K.width))
+    if not pnp.ok:
+        return PnPVerdict(False, f"PnP RANSAC found no consistent pose on keyframe {keyframe_id} ({nv} 2D-3D matches: "
+                          f"{pnp.reason})", pnp, n, nv)
+    verdict = PnPVerdict(True, "", pnp, n, nv)
+    if verdict.inlier_ratio < gate.min_inlier_ratio:
+        verdict.ok, verdict.reason = False, (f"inlier ratio too low ({verdict.inlier_ratio:.2f} < "
+                                             f"{gate.min_inlier_ratio}) on keyframe {keyframe_id}")
+    elif pnp.rms_px > gate.max_reproj_rms_px * K.width / 640.0:
+        verdict.ok, verdict.reason = False, f"reprojection error too high ({pnp.rms_px:.2f} px rms)"
+    return verdict
 
 
 @dataclass

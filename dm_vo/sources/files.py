@@ -20,46 +20,13 @@ from dm_vo.errors import DmVoError
 from dm_vo.frame_checks import check_image_pixels
 from dm_vo.sources.base import FrameSource
 from dm_vo.sources.config import FrameSelector, SourceConfig, natural_key
-from dm_vo.sources.image_decode import to_image_u8
+from dm_vo.sources.image_decode import jpeg_size, to_image_u8
 from dm_vo.sources.intrinsics import CameraSpec
 from dm_vo.types import Frame, Intrinsics
 
 log = logging.getLogger("dm_vo.sources")
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
-_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
-
-
-def _jpeg_size(f) -> tuple[int, int] | None:
-    f.seek(2)
-    while True:
-        b = f.read(1)
-        while b == b"\xff":
-            b = f.read(1)
-        if not b:
-            return None
-        marker = b[0]
-        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
-            continue
-        if marker == 0xD9:
-            return None
-        raw = f.read(2)
-        if len(raw) < 2:
-            return None
-        (seglen,) = struct.unpack(">H", raw)
-        if marker in _SOF:
-            raw = f.read(5)
-            if len(raw) < 5:
-                return None
-            h, w = struct.unpack(">xHH", raw)
-            return (w, h) if w and h else None
-        f.seek(seglen - 2, 1)
-        b = f.read(1)
-        if not b:
-            return None
-        f.seek(-1, 1)
-        if b != b"\xff":
-            return None
 
 
 def image_header_size(path: Path) -> tuple[int, int] | None:
@@ -76,7 +43,7 @@ def image_header_size(path: Path) -> tuple[int, int] | None:
                 if w and h:
                     return int(w), int(h)
             elif head.startswith(b"\xff\xd8"):
-                size = _jpeg_size(f)
+                size = jpeg_size(f)
                 if size:
                     return size
             elif head.startswith(b"BM") and len(head) >= 26:

@@ -108,6 +108,42 @@ def decode_raw_image(data: bytes, width: int, height: int, encoding: str, step: 
     return to_image_u8(arr, layout, what)
 
 
+_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}  # JPEG start-of-frame markers
+
+
+def jpeg_size(f) -> tuple[int, int] | None:
+    """(width, height) from the start-of-frame segment of the JPEG open in binary file ``f``; None if broken."""
+    f.seek(2)
+    while True:
+        b = f.read(1)
+        while b == b"\xff":
+            b = f.read(1)
+        if not b:
+            return None
+        marker = b[0]
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
+            continue
+        if marker == 0xD9:
+            return None
+        raw = f.read(2)
+        if len(raw) < 2:
+            return None
+        (seglen,) = struct.unpack(">H", raw)
+        if marker in _SOF:
+            raw = f.read(5)
+            if len(raw) < 5:
+                return None
+            h, w = struct.unpack(">xHH", raw)
+            return (w, h) if w and h else None
+        f.seek(seglen - 2, 1)
+        b = f.read(1)
+        if not b:
+            return None
+        f.seek(-1, 1)
+        if b != b"\xff":
+            return None
+
+
 def compressed_size(data: bytes) -> tuple[int, int] | None:
     """(width, height) from a PNG or JPEG header in ``data``; None for other formats or a broken header."""
     if data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) >= 24 and data[12:16] == b"IHDR":
@@ -116,9 +152,7 @@ def compressed_size(data: bytes) -> tuple[int, int] | None:
     if data[:2] == b"\xff\xd8":
         import io
 
-        from dm_vo.sources.files import _jpeg_size  # files imports this module
-
-        return _jpeg_size(io.BytesIO(data))
+        return jpeg_size(io.BytesIO(data))
     return None
 
 

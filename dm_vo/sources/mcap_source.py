@@ -19,7 +19,7 @@ import re
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Iterator
+from typing import Any, Iterator
 
 import numpy as np
 
@@ -32,8 +32,8 @@ from dm_vo.sources.image_decode import (
     decode_raw_depth,
     decode_raw_image,
 )
+from dm_vo.geometry.transforms import make_pose, quat_to_rot
 from dm_vo.sources.intrinsics import CameraSpec, check_distortion_model, resolve_intrinsics_arg
-from dm_vo.transforms import make_pose, quat_to_rot
 from dm_vo.types import Frame, Intrinsics
 
 log = logging.getLogger("dm_vo.sources")
@@ -170,49 +170,34 @@ class LogStats:
     warnings: list[str] = field(default_factory=list)
 
 
-class LogFrameSource(FrameSource):
-    """Frames from a log backend (MCAP or ROS 1 bag); see the module docstring for the pairing rules."""
+class _TopicPicker:
+    """Which topics of a log ``LogFrameSource`` reads: the configured ones (checked to exist with the right
+    message type), else the best guesses by name."""
 
-    def __init__(self, backend: Any, cfg: SourceConfig | None = None):
-        self.backend = backend
-        self.cfg = cfg or SourceConfig()
-        self.path = backend.path
-        self.stats = LogStats()
-        chans = backend.channels()
+    def __init__(self, backend: Any, cfg: SourceConfig, chans: list[LogChannel]):
+        self.backend, self.cfg, self.path, self.chans = backend, cfg, backend.path, chans
         self.channels = {c.topic: c for c in chans}
-        self.image_topic = self._pick_image_topic(chans)
-        self.image_kind = kind_of(self.channels[self.image_topic].schema)
-        self.depth_topic = self._pick_depth_topic(chans)
-        self.override = resolve_intrinsics_arg(self.cfg.intrinsics)
-        self.calib_topic = None if self.override else self._pick_calib_topic(chans)
-        self.gt_topic = self._pick_gt_topic(chans)
-        if self.override is None and self.calib_topic is None:
-            _raise_if_damaged(self.backend, "no camera calibration message; pass --intrinsics fx,fy,cx,cy")
-            raise DmVoError(
-                f"{self.path}: no camera calibration (CameraInfo / CameraCalibration) for {_shown(self.image_topic)}; "
-                "pass --intrinsics fx,fy,cx,cy[,k1,k2,p1,p2,k3]"
-            )
 
-    # -- topic selection ---------------------------------------------------------------------------------------
-    def _topics_of(self, chans: Iterable[LogChannel], kinds: tuple[str, ...]) -> list[str]:
-        return sorted(c.topic for c in chans if kind_of(c.schema) in kinds)
+    def _topics_of(self, kinds: tuple[str, ...]) -> list[str]:
+        return sorted(c.topic for c in self.chans if kind_of(c.schema) in kinds)
 
-    def _require(self, topic: str, kinds: tuple[str, ...], what: str, chans: list[LogChannel]) -> str:
+    def _require(self, topic: str, kinds: tuple[str, ...], what: str) -> str:
         if topic not in self.channels or kind_of(self.channels[topic].schema) not in kinds:
-            have = self._topics_of(chans, kinds)
+            have = self._topics_of(kinds)
             found = f"{what} topics here: {', '.join(map(_shown, have))}" if have else f"the log has no {what} topics"
             _raise_if_damaged(self.backend, f"no {what} topic {topic!r}")
             raise DmVoError(f"{self.path}: {topic!r} is not a {what} topic; {found}")
         return topic
 
-    def _pick_image_topic(self, chans: list[LogChannel]) -> str:
+    def image(self) -> str:
+        """The colour image topic: ``topic`` when configured, else the preferred / colour-named one."""
         if self.cfg.topic:
-            return self._require(self.cfg.topic, ("raw", "compressed"), "image", chans)
-        images = self._topics_of(chans, ("raw", "compressed"))
+            return self._require(self.cfg.topic, ("raw", "compressed"), "image")
+        images = self._topics_of(("raw", "compressed"))
         colour = [t for t in images if "depth" not in t.lower()]
         if not colour:
             _raise_if_damaged(self.backend, "no image messages")
-            listed = ", ".join(f"{_shown(c.topic)} ({_shown(c.schema)})" for c in chans) or "none"
+            listed = ", ".join(f"{_shown(c.topic)} ({_shown(c.schema)})" for c in self.chans) or "none"
             raise DmVoError(
                 f"{self.path}: no image topics (foxglove CompressedImage/RawImage or sensor_msgs Image/CompressedImage); "
                 f"topics in the log: {listed}"
@@ -223,22 +208,24 @@ class LogFrameSource(FrameSource):
                      ", ".join(colour[1:]))
         return colour[0]
 
-    def _pick_depth_topic(self, chans: list[LogChannel]) -> str | None:
+    def depth(self, image_topic: str) -> str | None:
+        """The depth topic: ``depth_topic``, else an image topic named depth (aligned / registered first)."""
         if self.cfg.depth_disabled:
             return None
         if self.cfg.depth_topic:
-            return self._require(self.cfg.depth_topic, ("raw", "compressed"), "image", chans)
-        cands = [t for t in self._topics_of(chans, ("raw", "compressed")) if "depth" in t.lower() and t != self.image_topic]
+            return self._require(self.cfg.depth_topic, ("raw", "compressed"), "image")
+        cands = [t for t in self._topics_of(("raw", "compressed")) if "depth" in t.lower() and t != image_topic]
         cands.sort(key=lambda t: (not any(w in t.lower() for w in ("aligned", "registered")), t))
         return cands[0] if cands else None
 
-    def _pick_calib_topic(self, chans: list[LogChannel]) -> str | None:
+    def calib(self, image_topic: str) -> str | None:
+        """The calibration topic: ``calib_topic``, else the one sharing most of the image topic's path."""
         if self.cfg.calib_topic:
-            return self._require(self.cfg.calib_topic, ("calib",), "calibration", chans)
-        cands = self._topics_of(chans, ("calib",))
+            return self._require(self.cfg.calib_topic, ("calib",), "calibration")
+        cands = self._topics_of(("calib",))
         if not cands:
             return None
-        parts = self.image_topic.strip("/").split("/")
+        parts = image_topic.strip("/").split("/")
 
         def shared(t: str) -> int:
             n = 0
@@ -251,10 +238,11 @@ class LogFrameSource(FrameSource):
         cands.sort(key=lambda t: (-shared(t), "depth" in t.lower(), t))
         return cands[0]
 
-    def _pick_gt_topic(self, chans: list[LogChannel]) -> str | None:
+    def gt(self) -> str | None:
+        """The ground-truth pose topic: ``gt_topic``, else the preferred one or one named like ground truth."""
         if self.cfg.gt_topic:
-            return self._require(self.cfg.gt_topic, ("pose",), "pose", chans)
-        poses = self._topics_of(chans, ("pose",))
+            return self._require(self.cfg.gt_topic, ("pose",), "pose")
+        poses = self._topics_of(("pose",))
         if PREFERRED_GT_TOPIC in poses:
             return PREFERRED_GT_TOPIC
         named = [t for t in poses if "ground_truth" in t.lower() or set(re.split(r"[/_\-]", t.lower())) & GT_WORDS]
@@ -263,6 +251,31 @@ class LogFrameSource(FrameSource):
         if poses:
             log.info("%s: pose topics %s not used as ground truth; choose one with gt_topic", self.path, ", ".join(poses))
         return None
+
+
+class LogFrameSource(FrameSource):
+    """Frames from a log backend (MCAP or ROS 1 bag); see the module docstring for the pairing rules."""
+
+    def __init__(self, backend: Any, cfg: SourceConfig | None = None):
+        self.backend = backend
+        self.cfg = cfg or SourceConfig()
+        self.path = backend.path
+        self.stats = LogStats()
+        chans = backend.channels()
+        self.channels = {c.topic: c for c in chans}
+        picker = _TopicPicker(backend, self.cfg, chans)
+        self.image_topic = picker.image()
+        self.image_kind = kind_of(self.channels[self.image_topic].schema)
+        self.depth_topic = picker.depth(self.image_topic)
+        self.override = resolve_intrinsics_arg(self.cfg.intrinsics)
+        self.calib_topic = None if self.override else picker.calib(self.image_topic)
+        self.gt_topic = picker.gt()
+        if self.override is None and self.calib_topic is None:
+            _raise_if_damaged(self.backend, "no camera calibration message; pass --intrinsics fx,fy,cx,cy")
+            raise DmVoError(
+                f"{self.path}: no camera calibration (CameraInfo / CameraCalibration) for {_shown(self.image_topic)}; "
+                "pass --intrinsics fx,fy,cx,cy[,k1,k2,p1,p2,k3]"
+            )
 
     # -- FrameSource -------------------------------------------------------------------------------------------
     def length_hint(self) -> int | None:

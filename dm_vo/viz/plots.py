@@ -96,3 +96,27 @@ def plot_auc_curves(path: str | os.PathLike, errors_by_method: Mapping[str, Sequ
     ax.grid(True, alpha=0.3)
     ax.legend(loc="upper left", fontsize=8)
     return _save(fig, path)
+
+
+def write_recall_curves(results: Mapping[str, Mapping[str, Mapping]], out_json: str | os.PathLike) -> list[Path]:
+    """One pose-error recall plot per set of a matcher comparison (``dm_vo.eval.matcher_comparison``) beside its
+    JSON (``<stem>_<set>.png``), every matcher's seed-0 errors."""
+    out_json = Path(out_json)
+    paths = []
+    for set_name, per in results.items():
+        curves = {m: s["errors"] for m, s in per.items() if "errors" in s}
+        if curves:
+            path = out_json.with_name(f"{out_json.stem}_{set_name}.png")
+            paths.append(plot_auc_curves(path, curves, title=f"{set_name}: pose error recall"))
+    return paths
+
+
+def plot_scene_ate(out_dir: str | os.PathLike, scene: str, matcher: str, gt_xyz: np.ndarray, ape, align: str) -> list[Path]:
+    """An evaluated scene's ``trajectory_plot.png`` (GT against the estimate aligned as for the ATE) and
+    ``ate_over_time.png`` in ``out_dir``; ``ape`` is a ``dm_vo.eval.trajectory_metrics.evaluate_ape`` result."""
+    out_dir = Path(out_dir)
+    p1 = plot_trajectories(out_dir / "trajectory_plot.png", gt_xyz, ape.est.positions,
+                           title=f"{scene} [{matcher}] ATE rmse {ape.stats['rmse']:.3f} m")
+    p2 = plot_error_over_time(out_dir / "ate_over_time.png", ape.timestamps, ape.errors, ape.stats, "APE [m]",
+                              f"{scene} APE ({align})")
+    return [p1, p2]

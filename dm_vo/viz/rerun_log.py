@@ -35,7 +35,7 @@ import numpy as np
 import rerun as rr
 
 from dm_vo.config_merge import NON_NEGATIVE, at_least, between
-from dm_vo.transforms import rot_to_quat
+from dm_vo.geometry.transforms import rot_to_quat
 
 
 @dataclass

@@ -9,8 +9,8 @@ from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from mcap_protobuf.writer import Writer
 
+from dm_vo.geometry.transforms import rot_to_quat
 from dm_vo.synth.writers.base import SequenceWriter, depth_to_u16, encode_jpeg, time_ns
-from dm_vo.transforms import rot_to_quat
 from dm_vo.types import Frame, Intrinsics
 
 IMAGE_TOPIC = "/camera/image/compressed"

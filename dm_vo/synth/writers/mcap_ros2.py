@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 from mcap_ros2.writer import Writer
 
+from dm_vo.geometry.transforms import rot_to_quat
 from dm_vo.synth.writers.base import SequenceWriter, depth_to_u16, encode_jpeg, time_ns
 from dm_vo.synth.writers.mcap_foxglove import CAMERA_FRAME, DEPTH_TOPIC, GT_TOPIC, IMAGE_TOPIC, WORLD_FRAME, calibration_matrices
-from dm_vo.transforms import rot_to_quat
 from dm_vo.types import Frame
 
 INFO_TOPIC = "/camera/camera_info"

@@ -1,4 +1,4 @@
-"""Relocalization after tracking loss (dm_vo.frontend): synthetic RGB-D sequences with a stretch of blank frames.
+"""Relocalization after tracking loss (dm_vo.tracking.relocalization): synthetic RGB-D sequences with a stretch of blank frames.
 
 The camera scans part of a room (192x144, 10 fps), the images go black for a few frames, and then the camera is
 - back near an earlier place (a small offset from earlier poses): the first real frame relocalizes against an
@@ -18,11 +18,15 @@ import numpy as np
 import pytest
 
 from dm_vo.eval.trajectory_metrics import evaluate_ape
-from dm_vo.frontend import Frontend, FrontendConfig, MemoryKeyframeStore, StoredKeyframe, drive
+from dm_vo.geometry.transforms import invert_pose, make_pose, rotation_angle_deg
 from dm_vo.matchers import create_matcher
+from dm_vo.reloc.descriptor import global_descriptor
 from dm_vo.synth.generate import make_sequence
+from dm_vo.tracking import relocalization
+from dm_vo.tracking.config import FrontendConfig
+from dm_vo.tracking.frontend import Frontend, drive
+from dm_vo.tracking.keyframe_store import MemoryKeyframeStore
 from dm_vo.trajectory_io import Trajectory
-from dm_vo.transforms import invert_pose, make_pose, rotation_angle_deg
 from dm_vo.vo_runner import VO_MATCHER_DEFAULTS, run_sequence
 
 SIZE = (192, 144)
@@ -92,11 +96,15 @@ def test_return_to_a_seen_place_relocalizes_in_run_sequence(parts, tmp_path):
     assert s["ate"]["rmse"] < 0.02  # the no-gap run's bound (it measures ~4 mm here)
 
 
-def test_relocalization_uses_old_keyframes_from_the_store_and_bounded_memory(parts):
+def test_relocalization_uses_old_keyframes_from_the_store_and_bounded_memory(parts, monkeypatch):
     frames = _renumber(parts["scan"] + parts["gap"] + parts["back"])
     fe = Frontend(_sift())
+    described = []  # one global descriptor per image: a relocalized frame that becomes a keyframe keeps its own
+    monkeypatch.setattr(relocalization, "global_descriptor",
+                        lambda image: described.append(id(image)) or global_descriptor(image))
     results = []
     tr = drive(fe, frames, results.append)
+    assert len(described) == len(set(described)) == len(tr.kf_ids)  # the relocalized frame is one of them
     reloc = [r for r in results if "relocalized" in r.reason]
     assert fe.stats["relocalizations"] == len(reloc) >= 1 and fe.stats["segments"] == 1
     first = reloc[0]
@@ -106,9 +114,10 @@ def test_relocalization_uses_old_keyframes_from_the_store_and_bounded_memory(par
     assert ref_kf < tr.kf_ids[len(tr.kf_ids) // 3]
     assert _ate(tr) < 0.02
     # Memory: per keyframe a descriptor, loaded keyframes bounded by the LRU, tracking cache bounded.
-    assert len(fe._index) == len(tr.kf_ids) and fe._index.scores(np.zeros(fe._index._descs[0].size)).shape == (len(tr.kf_ids),)
-    assert len(fe._loaded) <= fe.cfg.reloc_cache_keyframes
-    assert len(fe._kfs) <= fe.cfg.recent_keyframes + 2
+    index = fe.reloc.index
+    assert len(index) == len(tr.kf_ids) and index.scores(np.zeros(index._descs[0].size)).shape == (len(tr.kf_ids),)
+    assert len(fe.keyframes.loaded) <= fe.cfg.reloc_cache_keyframes
+    assert len(fe.keyframes.cache) <= fe.cfg.recent_keyframes + 2
     assert isinstance(fe.keyframe_store, MemoryKeyframeStore) and len(fe.keyframe_store) == len(tr.kf_ids)
 
 
@@ -130,7 +139,7 @@ def test_monocular_relocalizes_against_triangulated_points(parts):
 class _ForgetfulStore:
     """A store that keeps nothing: relocalization must then fail (old keyframes are not kept in RAM)."""
 
-    def put(self, kf_id, kf):
+    def put(self, event):
         pass
 
     def get(self, kf_id):
@@ -176,20 +185,4 @@ def test_relocalization_can_be_turned_off(parts):
     frames = _renumber(parts["scan"][:8] + parts["gap"] + parts["back"][:3])
     fe = Frontend(_sift(), FrontendConfig(relocalize=False))
     drive(fe, frames)
-    assert fe.stats["relocalizations"] == 0 and len(fe._index) == 0
-
-
-def test_memory_store_round_trip():
-    rng = np.random.default_rng(0)
-    yy, xx = np.mgrid[0:48, 0:64]
-    img = np.stack([xx * 3, yy * 4, (xx + yy) * 2], -1).astype(np.uint8)  # smooth: JPEG keeps it within a few levels
-    depth = rng.uniform(0.5, 4.0, (48, 64)).astype(np.float32)
-    store = MemoryKeyframeStore()
-    store.put(3, StoredKeyframe(img, depth))
-    store.put(4, StoredKeyframe(img[..., 0], None, np.array([[1.0, 2.0]]), np.array([1.5])))
-    got = store.get(3)
-    assert got.image.shape == img.shape and np.abs(got.image.astype(int) - img).mean() < 3
-    assert np.abs(got.depth - depth).max() <= 0.0006 and got.points_uv is None
-    got = store.get(4)
-    assert got.image.ndim == 2 and got.depth is None and got.points_depth.tolist() == [1.5]
-    assert store.get(5) is None and len(store) == 2
+    assert fe.stats["relocalizations"] == 0 and len(fe.reloc) == 0

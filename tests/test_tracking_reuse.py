@@ -1,4 +1,4 @@
-"""Keyframe reuse on a revisited path (dm_vo.frontend ``reuse_keyframes``).
+"""Keyframe reuse on a revisited path (dm_vo.tracking.reuse, ``reuse_keyframes``).
 
 A synthetic RGB-D camera goes out along a path and comes back along it (1 cm to the side). With reuse the return
 leg tracks the out leg's keyframes again (each switch joined by a loop factor) instead of making new ones, so the
@@ -13,11 +13,12 @@ import numpy as np
 import pytest
 
 from dm_vo.eval.trajectory_metrics import evaluate_ape
-from dm_vo.frontend import Frontend, FrontendConfig, drive
+from dm_vo.geometry.transforms import make_pose
 from dm_vo.matchers import create_matcher
 from dm_vo.synth.generate import make_sequence
+from dm_vo.tracking.config import FrontendConfig
+from dm_vo.tracking.frontend import Frontend, drive
 from dm_vo.trajectory_io import Trajectory
-from dm_vo.transforms import make_pose
 from dm_vo.vo_runner import VO_MATCHER_DEFAULTS
 
 SIZE = (192, 144)

@@ -1,5 +1,6 @@
-"""Frontend on short synthetic sequences with ground truth: RGB-D and monocular tracking, keyframes,
-blank / garbage frames (skip, lose, re-initialise), and the loop-closure hook."""
+"""Frontend (dm_vo.tracking.frontend) on short synthetic sequences with ground truth: RGB-D and monocular tracking,
+keyframes, blank / garbage frames (skip, lose, re-initialise), the loop-closure hook, the store, observers and
+report."""
 
 from __future__ import annotations
 
@@ -9,11 +10,12 @@ import numpy as np
 import pytest
 
 from dm_vo.eval.trajectory_metrics import evaluate_ape
-from dm_vo.frontend import Frontend, FrontendConfig, drive
+from dm_vo.geometry.transforms import invert_pose
 from dm_vo.matchers import create_matcher
 from dm_vo.synth.generate import generate_sequence
+from dm_vo.tracking.config import FrontendConfig
+from dm_vo.tracking.frontend import Frontend, drive
 from dm_vo.trajectory_io import Trajectory
-from dm_vo.transforms import invert_pose
 from dm_vo.types import LoopConstraint
 
 
@@ -46,16 +48,16 @@ def test_rgbd_tracks_every_frame_accurately(frames):
 def test_rgbd_tracking_frames_pose_by_direct_pnp_or_essential(frames, direct, monkeypatch):
     """Direct PnP (default) and the essential-matrix path both track accurately; only the second estimates E
     for plain tracking frames (refine=False), keyframe edges get E on both."""
-    import dm_vo.frontend as frontend_mod
+    import dm_vo.tracking.relative_pose as relative_pose_mod
 
     calls = []
-    real = frontend_mod.estimate_relative_pose
+    real = relative_pose_mod.estimate_relative_pose
 
     def spy(*a, **kw):
         calls.append(kw.get("refine"))
         return real(*a, **kw)
 
-    monkeypatch.setattr(frontend_mod, "estimate_relative_pose", spy)
+    monkeypatch.setattr(relative_pose_mod, "estimate_relative_pose", spy)
     fe = Frontend(create_matcher("sift"), FrontendConfig(direct_pnp=direct))
     statuses = []
     tr = drive(fe, frames, lambda r: statuses.append(r.status))
@@ -114,7 +116,7 @@ class FakeLoops:
         self.calls = []
         self.first = None
 
-    def propose(self, kf_id, frame, feats):
+    def propose(self, kf_id, frame, feats, points=None, descriptor=None):
         self.calls.append(kf_id)
         if self.first is None:
             self.first = (kf_id, frame.gt_pose)
@@ -140,7 +142,7 @@ class RepeatingLoops:
     def __init__(self):
         self.kfs: list[tuple[int, np.ndarray]] = []
 
-    def propose(self, kf_id, frame, feats):
+    def propose(self, kf_id, frame, feats, points=None, descriptor=None):
         self.kfs.append((kf_id, frame.gt_pose))
         out = []
         if len(self.kfs) >= 2:
@@ -222,3 +224,76 @@ def test_partly_invalid_depth_is_cleaned_before_use(frames):
     d = results[0].keyframes[0].frame.depth
     assert np.all(np.isfinite(d)) and np.all(d[:, : d.shape[1] // 2] == 0) and np.all(d[-10:] == 0)
     assert len(tr.poses) == 12 and ate(tr, "se3")[0] < 0.01
+
+
+class _Log:
+    """An observer: every frame with its result, and the report."""
+
+    def __init__(self):
+        self.frames, self.report = [], None
+
+    def on_frame(self, frame, result):
+        self.frames.append((frame.index, result.status, [e.kf_id for e in result.keyframes]))
+
+    def on_finish(self, report):
+        self.report = report
+
+
+class _Store:
+    """A keyframe store that records what it is given."""
+
+    def __init__(self):
+        self.events = []
+
+    def put(self, event):
+        self.events.append(event)
+
+    def get(self, kf_id):
+        return None
+
+
+def test_observers_store_and_report(frames):
+    log, store = _Log(), _Store()
+    fe = Frontend(create_matcher("sift"), keyframe_store=store, observers=[log, None])
+    results = [fe.process(f) for f in frames[:16]]
+    report = fe.finish()
+    assert [i for i, _, _ in log.frames] == list(range(16))
+    assert [s for _, s, _ in log.frames] == [r.status for r in results]
+    # Every keyframe event reaches the store once, in order, with the depth the keyframe keeps (RGB-D: the frame's).
+    assert [e.kf_id for e in store.events] == [k for _, _, ks in log.frames for k in ks] == report.trajectory.kf_ids
+    assert all(e.depth is not None and e.depth is e.frame.depth for e in store.events)
+    assert log.report is report and report.mono is False and report.graph is fe.graph and not report.local_ba
+    assert report.stats == fe.stats and report.stats["tracked"] == len(report.trajectory.poses) == 16
+    assert set(report.timings) == {"matcher", "geometry", "graph"} and report.record_bytes >= 16 * 100
+
+
+class _PointLoops:
+    def __init__(self):
+        self.points = {}
+        self.descriptors = {}
+
+    def propose(self, kf_id, frame, feats, points=None, descriptor=None):
+        self.points[kf_id] = points
+        self.descriptors[kf_id] = descriptor
+        return []
+
+
+def test_the_loop_detector_gets_the_relocalization_descriptor_not_its_own(frames):
+    loops = _PointLoops()
+    fe = Frontend(create_matcher("sift"), loop_detector=loops)  # relocalization on (the default)
+    events = []
+    drive(fe, frames[:12], lambda r: events.extend(r.keyframes))
+    assert events and sorted(loops.descriptors) == [e.kf_id for e in events]
+    for e in events:  # one descriptor per keyframe: the index's, the map's and the loop detector's are one array
+        assert e.descriptor is not None and loops.descriptors[e.kf_id] is e.descriptor
+
+
+def test_monocular_keyframes_reach_the_loop_detector_with_their_points(frames):
+    loops = _PointLoops()
+    fe = Frontend(create_matcher("sift"), FrontendConfig(use_depth=False), loop_detector=loops)
+    events = []
+    drive(fe, frames[:24], lambda r: events.extend(r.keyframes))
+    assert events and sorted(loops.points) == [e.kf_id for e in events]
+    for e in events:  # the same triangulated points as the map gets (local BA is off)
+        uv, z = loops.points[e.kf_id]
+        assert np.array_equal(uv, e.points_uv) and np.array_equal(z, e.points_depth) and e.depth is None

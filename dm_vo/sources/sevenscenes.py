@@ -1,10 +1,10 @@
 """Reader for the Microsoft 7-Scenes layout (``seq-XX/frame-NNNNNN.{color.png|color.jpg,depth.png,pose.txt}``).
 
-``dm_vo.sources.open_source`` does not read this layout, so relocalization (``dm-vo map``, the evaluation) reads
-it here. 7-Scenes depth comes from the Kinect depth camera and is NOT registered to the colour camera: colour has
-focal 525 px, depth 585 px, both centred at (320, 240) for 640x480. We register depth to colour by this pure
-rescaling about the image centre (the ~2.5 cm baseline between the two sensors is unknown and ignored), so a
-colour pixel u' reads depth at u = 320 + (u' - 320) * 585 / 525. 65535 marks invalid depth.
+``dm_vo.sources.open_source`` does not detect this layout; ``dm-vo map`` and the relocalization benchmark open it
+with ``SevenScenesSource``. 7-Scenes depth comes from the Kinect depth camera and is NOT registered to the colour
+camera: colour has focal 525 px, depth 585 px, both centred at (320, 240) for 640x480. We register depth to colour
+by this pure rescaling about the image centre (the ~2.5 cm baseline between the two sensors is unknown and
+ignored), so a colour pixel u' reads depth at u = 320 + (u' - 320) * 585 / 525. 65535 marks invalid depth.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from dm_vo.errors import DmVoError
-from dm_vo.reloc.mapping import orthonormalize
+from dm_vo.geometry.transforms import orthonormalize
 from dm_vo.sources.base import FrameSource
 from dm_vo.types import Frame, Intrinsics
 

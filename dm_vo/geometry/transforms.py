@@ -1,8 +1,13 @@
-"""Small SE(3) helpers on 4x4 numpy matrices (camera-to-world unless a name says otherwise)."""
+"""SE(3) and rotation helpers on numpy matrices (4x4 poses are camera-to-world unless a name says otherwise).
+
+The one home of pose inversion, rotation angles and re-orthonormalisation: VO, relocalization and the trajectory
+metrics all use these (``invert_pose`` and ``rotation_angle`` also take stacks ``[..., 4, 4]`` / ``[N, 3, 3]``).
+"""
 
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 
 def make_pose(R: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -13,8 +18,30 @@ def make_pose(R: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 
 def invert_pose(T: np.ndarray) -> np.ndarray:
-    R, t = T[:3, :3], T[:3, 3]
-    return make_pose(R.T, -R.T @ t)
+    """Inverse of an SE(3) matrix [4,4], or of each of a stack [..., 4, 4], by the rotation transpose."""
+    if T.ndim == 2:
+        R, t = T[:3, :3], T[:3, 3]
+        return make_pose(R.T, -R.T @ t)
+    out = np.zeros_like(T)
+    Rt = np.swapaxes(T[..., :3, :3], -1, -2)
+    out[..., :3, :3] = Rt
+    out[..., :3, 3] = -(Rt @ T[..., :3, 3:4])[..., 0]
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def orthonormalize(T: np.ndarray) -> np.ndarray:
+    """Nearest proper rotation (SVD) for the 3x3 block of a 4x4 pose: datasets store slightly non-orthonormal
+    matrices."""
+    T = np.array(T, dtype=np.float64)
+    U, _, Vt = np.linalg.svd(T[:3, :3])
+    R = U @ Vt
+    if np.linalg.det(R) < 0:
+        U[:, -1] *= -1
+        R = U @ Vt
+    T[:3, :3] = R
+    T[3] = [0, 0, 0, 1]
+    return T
 
 
 def quat_to_rot(q_xyzw: np.ndarray) -> np.ndarray:
@@ -50,10 +77,21 @@ def rot_to_quat(R: np.ndarray) -> np.ndarray:
     return -q if q[3] < 0 else q
 
 
+def rotation_angle(R: np.ndarray) -> np.ndarray | float:
+    """Rotation angle (rad) of one [3,3] or many [N,3,3] matrices: the norm of the rotation vector, accurate near
+    0 and pi (the arccos of the trace is not)."""
+    R = np.asarray(R, dtype=np.float64)
+    flat = R.reshape(-1, 3, 3)
+    ang = np.full(len(flat), np.nan)  # NaN for matrices with non-finite entries
+    ok = np.isfinite(flat).all(axis=(1, 2))
+    if ok.any():
+        ang[ok] = np.linalg.norm(Rotation.from_matrix(flat[ok]).as_rotvec(), axis=-1)
+    return float(ang[0]) if R.ndim == 2 else ang
+
+
 def rotation_angle_deg(R: np.ndarray) -> float:
-    """Angle of a rotation matrix in degrees, robust to rounding."""
-    c = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
-    return float(np.degrees(np.arccos(c)))
+    """Angle of a rotation matrix [3,3] in degrees."""
+    return float(np.degrees(rotation_angle(R)))
 
 
 def angle_between_deg(a: np.ndarray, b: np.ndarray) -> float:

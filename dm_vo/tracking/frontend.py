@@ -1,0 +1,373 @@
+"""Keyframe tracking: the VO loop from frames to a keyframe pose graph (no file I/O), as a short state machine
+over the modules of ``dm_vo.tracking``.
+
+Every frame passes the gate (``gate``: blank / blurred frames are skipped, unusable depth removed) and is matched
+against the current keyframe (``relative_pose``: essential matrix, then PnP against the keyframe's dense depth,
+metric, or its sparse triangulated points, map scale; monocular runs start with ``mono_init``), falling back to the
+recent keyframes. A tracked frame that the keyframe policy (``keyframe_policy``) lets go first tries to reuse an
+old keyframe at its place (``reuse``), else becomes a keyframe: linked to its reference, a few recent keyframes
+and, through retrieval, other segments in a GTSAM pose graph (``graph_builder``, with the optional
+``loop_detector`` and local bundle adjustment, ``local_ba_hook``). A frame no recent keyframe tracks is
+relocalized against every earlier keyframe (``relocalization``); only after ``max_lost_frames`` frames that
+neither track nor relocalize does a new segment start (``segments``), weakly linked to the last keyframe.
+
+Memory (``keyframes``): per keyframe the frontend keeps only its global descriptor, pose (in the graph) and a few
+scalars; old keyframes come back from the ``KeyframeStore`` (``keyframe_store``: the map.db being written in
+``run_sequence``, compressed RAM by default) with an LRU of ``reloc_cache_keyframes``.
+
+Depth validity: until the first keyframe the mode follows the frames (monocular while none has usable depth,
+RGB-D from the first that has); in an RGB-D run a frame without usable depth is tracked against depth keyframes
+and, when it must become a keyframe, gets triangulated points at the reference's metric scale. It never starts a
+segment: a frame nothing can track is ``lost``, never a pose invented.
+
+Sinks: the keyframe store gets every keyframe event, and each ``FrameObserver`` every frame result and the final
+``FrontendReport`` (recording, progress, logs).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Iterable
+
+import numpy as np
+
+from dm_vo.frame_records import FrameRecords
+from dm_vo.geometry.pnp import PnPConfig
+from dm_vo.geometry.scale import SparseDepth
+from dm_vo.geometry.two_view import TwoViewConfig
+from dm_vo.graph import GraphConfig, PoseGraph
+from dm_vo.local_ba import LocalBA, LocalBAConfig
+from dm_vo.matchers.base import Matcher
+from dm_vo.tracking.config import FrontendConfig
+from dm_vo.tracking.gate import FrameGate
+from dm_vo.tracking.graph_builder import GraphBuilder, LoopDetector
+from dm_vo.tracking.keyframe_policy import needs_keyframe
+from dm_vo.tracking.keyframe_store import KeyframeStore, MemoryKeyframeStore
+from dm_vo.tracking.keyframes import Keyframe, KeyframeMemory
+from dm_vo.tracking.local_ba_hook import LocalBAHook
+from dm_vo.tracking.mono_init import MonoInitializer, MonoInitReady
+from dm_vo.tracking.recent import RecentTracker
+from dm_vo.tracking.relative_pose import Relative, RelativePose
+from dm_vo.tracking.relocalization import Relocalizer
+from dm_vo.tracking.results import FrameObserver, FrameResult, FrontendReport, KeyframeEvent, VOTrajectory
+from dm_vo.tracking.reuse import KeyframeReuse
+from dm_vo.tracking.segments import Segments
+from dm_vo.tracking.structure import sparse_structure
+from dm_vo.tracking.timing import Timings
+from dm_vo.types import Frame
+
+STATS = ("frames", "tracked", "skipped", "lost_frames", "tracking_losses", "segments", "reconnections",
+         "loop_closures", "rotation_only", "relocalizations", "keyframe_reuses", "invalid_depth_frames",
+         "keyframes_without_depth", "local_ba_runs")
+
+
+class Frontend:
+    """The VO loop: ``process(frame)`` for each frame, ``finish()`` for the optimised trajectory and report.
+
+    ``keyframe_store``: where keyframes go and old ones come back from (default: ``MemoryKeyframeStore`` when
+    relocalization is on); ``observers``: receive every ``FrameResult`` and the ``FrontendReport``."""
+
+    def __init__(
+        self,
+        matcher: Matcher,
+        config: FrontendConfig | None = None,
+        two_view: TwoViewConfig | None = None,
+        pnp: PnPConfig | None = None,
+        graph: GraphConfig | None = None,
+        loop_detector: LoopDetector | None = None,
+        keyframe_store: KeyframeStore | None = None,
+        local_ba: LocalBAConfig | None = None,
+        observers: Iterable[FrameObserver | None] = (),
+    ):
+        self.matcher = matcher
+        self.cfg = cfg = config or FrontendConfig()
+        self.tv_cfg = two_view or TwoViewConfig()
+        self.graph = PoseGraph(graph)
+        self.stats = dict.fromkeys(STATS, 0)
+        self.timings = Timings(("matcher", "geometry", "graph"))
+        self.warnings: list[str] = []  # one line per kind of input problem met (unusable depth), first frame named
+        self.observers = [o for o in observers if o is not None]
+        self.keyframe_store = MemoryKeyframeStore() if keyframe_store is None and cfg.relocalize else keyframe_store
+        self.gate = FrameGate(cfg, self.stats, self.warnings)
+        self.relpose = RelativePose(matcher, cfg, self.tv_cfg, pnp or PnPConfig(), self.timings)
+        self.keyframes = KeyframeMemory(cfg, self.keyframe_store, self._extract)
+        self.segments = Segments()
+        self.reloc = Relocalizer(cfg, self.relpose, self.keyframes, self.segments)
+        # Local BA: on when enabled, or in a monocular run with local_ba.monocular (active once the mode is known).
+        self.ba_hook = (LocalBAHook(local_ba, cfg, self.graph, self.keyframes.focal, self.stats, self.timings)
+                        if local_ba is not None and (local_ba.enabled or local_ba.monocular) else None)
+        self.builder = GraphBuilder(self.graph, cfg, self.keyframes, self.segments, self.relpose, self.reloc,
+                                    loop_detector, self.ba_hook, self.stats, self.timings)
+        self.reuse = KeyframeReuse(cfg, self.graph, self.keyframes, self.segments, self.relpose, self.reloc,
+                                   self.builder, self.stats)
+        self.recent = RecentTracker(self.keyframes, self.segments, self.relpose, self.reloc)
+        self.mono_init = MonoInitializer(matcher, cfg, self.tv_cfg, self.timings)
+        self._records = FrameRecords()  # per tracked frame: index, time, keyframe, T_kc, ground truth
+        self._mono: bool | None = None
+        self._mode_fixed = False  # mono / RGB-D is decided by the first keyframe
+        self._gap = False  # the previous frame was skipped or lost: the camera may have moved anywhere
+        self._lost = 0
+        self._last_pose = np.eye(4)
+        self._kf_baselines: list[float] = []
+
+    @property
+    def mono(self) -> bool | None:
+        """Monocular run (None until the first frame decides)."""
+        return self._mono
+
+    @mono.setter
+    def mono(self, value: bool | None) -> None:
+        self._mono = self.relpose.mono = self.keyframes.mono = value
+        if self.ba_hook is not None:
+            self.ba_hook.set_mode(value)
+
+    @property
+    def local_ba(self) -> LocalBA | None:
+        return None if self.ba_hook is None or not self.ba_hook.active else self.ba_hook.ba
+
+    @property
+    def first_depth_problem(self) -> str:
+        return self.gate.first_depth_problem
+
+    # ----- per frame ---------------------------------------------------------------------------------
+    def process(self, frame: Frame) -> FrameResult:
+        self.stats["frames"] += 1
+        t0 = dict(self.timings)
+        res = self._process(self.gate.usable_depth(frame))
+        if not self._mode_fixed and self.keyframes.next_id > 0:
+            self._mode_fixed = True
+            if self.mono and self.stats["invalid_depth_frames"]:
+                self.warnings.append(f"frame {frame.index}: no frame before tracking started had usable depth, so "
+                                     "the run is monocular (no metric scale)")
+        self._gap = res.status not in ("tracked", "keyframe")
+        res.timings = {k: self.timings[k] - t0.get(k, 0.0) for k in self.timings}
+        if self.keyframe_store is not None:
+            for ev in res.keyframes:
+                self.keyframe_store.put(ev)
+        for obs in self.observers:
+            obs.on_frame(frame, res)
+        return res
+
+    def _process(self, frame: Frame) -> FrameResult:
+        bad = self.gate.image_problem(frame.image)
+        if bad:
+            self.stats["skipped"] += 1
+            return FrameResult(frame.index, frame.timestamp, "skipped", reason=bad)
+        if self.keyframes.next_id == 0:
+            # Until the first keyframe the mode follows the frame: RGB-D from the first frame with usable depth
+            # (a monocular initialisation waiting for parallax is dropped), monocular while there is none.
+            mono = not (self.cfg.use_depth and frame.depth is not None)
+            if self.mono and not mono:
+                self.mono_init.reset()
+                self.warnings.append(f"frame {frame.index}: the first frame with usable depth; RGB-D tracking starts "
+                                     "here, the frames before it are not tracked")
+            self.mono = mono
+        self.keyframes.last_intrinsics = frame.intrinsics
+        feats = self._extract(frame.image)
+        if self.keyframes.current is None:
+            # Re-initialising after a loss (or still waiting for depth): the old map may be in view again.
+            found = self.reloc.relocalize(frame, feats, set())
+            if found is not None:
+                return self._resume(frame, feats, *found)
+            if self.mono:
+                return self._mono_initialise(frame, feats)
+            return self._start_segment(frame, feats)
+        return self._track(frame, feats)
+
+    def _track(self, frame: Frame, feats: Any) -> FrameResult:
+        """Track against the current (or a recent) keyframe; a keyframe, reuse, relocalization or loss from there."""
+        refine = None if self.cfg.refine_tracking else False
+        strict = self._gap and self.cfg.relocalize and self.cfg.reloc_verify_after_gap
+        kf, rel, tried = self.recent.track(frame, feats, refine, strict)
+        if rel is None:
+            found = self.reloc.relocalize(frame, feats, tried)
+            if found is not None:
+                return self._resume(frame, feats, *found)
+            return self._lose(frame, feats, "too few inliers against the keyframe")
+        self._lost = 0
+        pose = self._last_pose = self.graph.pose(kf.id) @ rel.T_kc
+        if kf.first_inliers == 0:
+            self.keyframes.set_first_inliers(kf, max(rel.two_view.num_inliers, rel.num_inliers))
+        if rel.method == "rotation":
+            self.stats["rotation_only"] += 1
+        reason = ""
+        needs = needs_keyframe(kf, self.keyframes.current, rel, frame, self.mono, self.cfg)
+        reused = self.reuse.reuse(frame, feats, kf, rel, pose) if needs else None
+        if reused is not None:
+            kf, rel = reused  # tracked against the revisited keyframe instead of making a new one
+            pose = self._last_pose = self.graph.pose(kf.id) @ rel.T_kc
+            reason = f"revisited keyframe {kf.id}"
+        elif needs:
+            if refine is False:
+                # The keyframe edge gets the refined two-view pose (geometry only: the matches are reused).
+                with self.timings.timed("geometry"):
+                    refined = self.relpose.from_matches(kf, frame, rel.matches)
+                rel = refined if refined is not None else rel
+            event = self._add_keyframe(frame, feats, kf, rel)
+            if event is not None:
+                self.stats["tracked"] += 1
+                return FrameResult(frame.index, frame.timestamp, "keyframe", event.pose, event.kf_id, rel.matches,
+                                   rel.inliers, keyframes=[event])
+        if self.ba_hook is not None:
+            rel = self.ba_hook.track(kf, frame, rel, self.relpose.pnp_cfg)  # against the window's landmarks
+            pose = self._last_pose = self.graph.pose(kf.id) @ rel.T_kc
+        self._records.append(frame.index, frame.timestamp, kf.id, rel.T_kc, frame.gt_pose)
+        self.stats["tracked"] += 1
+        return FrameResult(frame.index, frame.timestamp, "tracked", pose, kf.id, rel.matches, rel.inliers,
+                           reason=reason)
+
+    def _extract(self, image: np.ndarray) -> Any:
+        with self.timings.timed("matcher"):
+            return self.matcher.extract(image)
+
+    # ----- keyframes -----------------------------------------------------------------------------------
+    def _add_keyframe(self, frame: Frame, feats: Any, ref: Keyframe, rel: Relative) -> KeyframeEvent | None:
+        mem = self.keyframes
+        new = mem.new(frame, feats, self.segments.current)
+        uv = zc = None
+        if new.depth is None:  # monocular, or a depth run's frame without usable depth (metric: rel is)
+            uv, zc = sparse_structure(ref, frame, rel, self.cfg, self.tv_cfg, mem.focal())
+            if len(zc) < self.cfg.min_structure_points:
+                mem.give_back_id()
+                return None  # not enough structure yet: keep tracking against the old keyframe
+            new.sparse = SparseDepth(uv, zc)
+            new.median_depth = float(np.median(zc))
+            if not self.mono:
+                self.stats["keyframes_without_depth"] += 1
+        with self.timings.timed("graph"):
+            self.graph.add_pose(new.id, self.graph.pose(ref.id) @ rel.T_kc)
+            self.builder.edge(ref.id, new.id, rel, ref.median_depth)
+        self._kf_baselines.append(float(np.linalg.norm(rel.T_kc[:3, 3])))
+        self._register(new)
+        self.builder.link_recent(new, ref, self._gap)
+        mem.make_current(new)
+        self._records.append(frame.index, frame.timestamp, new.id, np.eye(4), frame.gt_pose)
+        self.builder.loops(new)
+        with self.timings.timed("graph"):
+            self.graph.update()
+        if self.ba_hook is not None:
+            self.ba_hook.refine(mem.cache.values())
+            if uv is not None and new.sparse is not None:
+                uv, zc = new.sparse.uv, new.sparse.z  # the map gets the refined points
+        pose = self._last_pose = self.graph.pose(new.id)
+        return KeyframeEvent(new.id, frame, pose, uv, zc, new.descriptor, new.depth)
+
+    def _register(self, kf: Keyframe) -> None:
+        """A new graph keyframe: its segment, local BA, and (relocalization) its descriptor and info."""
+        self.segments.find(kf.segment)
+        if self.ba_hook is not None:
+            self.ba_hook.add_keyframe(kf)
+        if self.cfg.relocalize:
+            self.reloc.register(kf)
+            self.keyframes.remember(kf)
+
+    def _begin(self, kf: Keyframe, pose: np.ndarray) -> None:
+        """``kf`` starts a segment at ``pose``."""
+        self.builder.anchor(kf, pose)
+        self.stats["segments"] += 1
+        self._register(kf)
+        self.keyframes.make_current(kf)
+        self.builder.loops(kf)
+
+    # ----- segments, relocalization, loss, initialisation --------------------------------------------
+    def _start_segment(self, frame: Frame, feats: Any) -> FrameResult:
+        """First keyframe of a segment (depth runs): anchored at the last known pose."""
+        if frame.depth is None:
+            self.stats["lost_frames"] += 1
+            why = frame.meta.get("depth_problem", "the frame has no depth")
+            return FrameResult(frame.index, frame.timestamp, "lost",
+                               reason=f"no usable depth to start a segment ({why})")
+        kf = self.keyframes.new(frame, feats, self.segments.current)
+        self._begin(kf, self._last_pose)
+        self._records.append(frame.index, frame.timestamp, kf.id, np.eye(4), frame.gt_pose)
+        self.stats["tracked"] += 1
+        event = KeyframeEvent(kf.id, frame, self.graph.pose(kf.id), descriptor=kf.descriptor, depth=kf.depth)
+        return FrameResult(frame.index, frame.timestamp, "keyframe", event.pose, kf.id, keyframes=[event])
+
+    def _resume(self, frame: Frame, feats: Any, kf: Keyframe, rel: Relative) -> FrameResult:
+        """Tracking resumes after a relocalization against ``kf``: the frame becomes a keyframe with a between
+        factor to ``kf``, in ``kf``'s segment (or, when it cannot be a keyframe, is tracked against ``kf``)."""
+        self.stats["relocalizations"] += 1
+        self._lost = 0
+        self.mono_init.reset()
+        self.segments.current = kf.segment
+        reason = f"relocalized against keyframe {kf.id} ({rel.num_inliers} inliers)"
+        event = self._add_keyframe(frame, feats, kf, rel) if (self.mono or frame.depth is not None) else None
+        self.stats["tracked"] += 1
+        if event is not None:
+            return FrameResult(frame.index, frame.timestamp, "keyframe", event.pose, event.kf_id, rel.matches,
+                               rel.inliers, reason=reason, keyframes=[event])
+        self.keyframes.make_current(kf)  # the old keyframe is the tracking reference again
+        pose = self._last_pose = self.graph.pose(kf.id) @ rel.T_kc
+        self._records.append(frame.index, frame.timestamp, kf.id, rel.T_kc, frame.gt_pose)
+        return FrameResult(frame.index, frame.timestamp, "tracked", pose, kf.id, rel.matches, rel.inliers, reason=reason)
+
+    def _lose(self, frame: Frame, feats: Any, reason: str) -> FrameResult:
+        self._lost += 1
+        self.stats["lost_frames"] += 1
+        if self._lost <= self.cfg.max_lost_frames:
+            return FrameResult(frame.index, frame.timestamp, "lost", reason=reason)
+        # Re-initialise: a new segment starting here, remembering the old one's last keyframe to reconnect.
+        self.stats["tracking_losses"] += 1
+        self._lost = 0
+        self.keyframes.prev_segment_kf = self.keyframes.current
+        self.segments.start_new()
+        self.keyframes.current = None
+        if self.mono:
+            return self._mono_initialise(frame, feats)
+        res = self._start_segment(frame, feats)
+        res.reason = f"{reason}; new segment" if res.status == "keyframe" else f"{reason}; {res.reason}"
+        return res
+
+    def _mono_initialise(self, frame: Frame, feats: Any) -> FrameResult:
+        """Two-view initialisation (``mono_init``); once ready, the first keyframe with its triangulated points,
+        the buffered frames tracked against it (PnP), and the current frame as the second keyframe."""
+        ready = self.mono_init.step(frame, feats, self._kf_baselines)
+        if not isinstance(ready, MonoInitReady):
+            return ready
+        ref = ready.ref
+        kf0 = self.keyframes.new(ref, ready.ref_feats, self.segments.current)
+        kf0.sparse = SparseDepth(ready.points_uv, ready.points_depth)
+        kf0.median_depth = float(np.median(ready.points_depth))
+        self._begin(kf0, self._last_pose)
+        self._records.append(ref.index, ref.timestamp, kf0.id, np.eye(4), ref.gt_pose)
+        events = [KeyframeEvent(kf0.id, ref, self.graph.pose(kf0.id), ready.points_uv.astype(np.float64),
+                                ready.points_depth, kf0.descriptor, kf0.depth)]
+        for pf, pm in ready.pending:  # buffered frames: PnP against the new structure
+            rel = self.relpose.from_matches(kf0, pf, pm)
+            if rel is not None:
+                self._records.append(pf.index, pf.timestamp, kf0.id, rel.T_kc, pf.gt_pose)
+                self.stats["tracked"] += 1
+        self.stats["tracked"] += 1
+        rel = ready.rel
+        kf0.first_inliers = rel.num_inliers
+        event = self._add_keyframe(frame, feats, kf0, rel)
+        self.stats["tracked"] += 1
+        if event is None:  # cannot happen with enough triangulated points, but stay consistent
+            self._records.append(frame.index, frame.timestamp, kf0.id, rel.T_kc, frame.gt_pose)
+            return FrameResult(frame.index, frame.timestamp, "tracked", self.graph.pose(kf0.id) @ rel.T_kc, kf0.id,
+                               rel.matches, rel.inliers, keyframes=events)
+        events.append(event)
+        return FrameResult(frame.index, frame.timestamp, "keyframe", event.pose, event.kf_id, rel.matches,
+                           rel.inliers, keyframes=events)
+
+    # ----- end of sequence -----------------------------------------------------------------------------
+    def finish(self) -> FrontendReport:
+        """Final batch optimisation; every tracked frame's pose = its keyframe's optimised pose @ T_kc."""
+        with self.timings.timed("graph"):
+            kf_poses = self.graph.optimize()
+        traj = VOTrajectory.from_records(self._records.rows(), kf_poses, self.keyframes.times)
+        report = FrontendReport(traj, bool(self.mono), dict(self.stats), dict(self.timings), list(self.warnings),
+                                self.first_depth_problem, self.graph, self.local_ba is not None, self._records.nbytes)
+        for obs in self.observers:
+            obs.on_finish(report)
+        return report
+
+
+def drive(frontend: Frontend, frames: Iterable[Frame],
+          on_result: Callable[[FrameResult], None] | None = None) -> VOTrajectory:
+    """Run a frontend over an iterable of frames; the optimised trajectory (convenience for tests and scripts)."""
+    for f in frames:
+        r = frontend.process(f)
+        if on_result is not None:
+            on_result(r)
+    return frontend.finish().trajectory

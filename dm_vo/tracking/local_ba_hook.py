@@ -1,0 +1,133 @@
+"""The frontend's hook into local bundle adjustment (``dm_vo.local_ba``): every keyframe and keyframe edge is
+fed to ``LocalBA``; after each new keyframe the window is solved and its relative poses become (replace) BA
+edges of the pose graph, and sparse keyframes take the refined landmarks. With ``track_local_map`` the tracking
+frames between keyframes take their pose from the latest window's landmarks (``dm_vo.tracking.local_map``)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Callable, Iterable
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from dm_vo.geometry.pnp import PnPConfig
+from dm_vo.geometry.scale import SparseDepth, backproject
+from dm_vo.geometry.two_view import normalize_points
+from dm_vo.graph import PoseGraph, sigmas_from_inliers
+from dm_vo.local_ba import LocalBA, LocalBAConfig
+from dm_vo.tracking.config import FrontendConfig
+from dm_vo.tracking.keyframes import Keyframe, structure_depth
+from dm_vo.tracking.local_map import LocalMap, LocalMapTrackingConfig, track
+from dm_vo.tracking.relative_pose import Relative
+from dm_vo.tracking.timing import Timings
+from dm_vo.types import Frame
+
+
+class LocalBAHook:
+    """``add_keyframe`` / ``add_edge`` as the graph grows, ``refine`` after each new keyframe."""
+
+    def __init__(self, cfg: LocalBAConfig, frontend: FrontendConfig, graph: PoseGraph, focal: Callable[[], float],
+                 stats: dict[str, int], timings: Timings):
+        self.ba = LocalBA(cfg, (frontend.depth_min, frontend.depth_max))
+        self.cfg = frontend
+        self.graph = graph
+        self.focal = focal
+        self.stats = stats
+        self.timings = timings
+        self.active = False
+        self.set_mode(None)
+        self.local_map = LocalMap(cfg.track_assoc_px) if cfg.track_local_map else None
+        self.track_cfg = LocalMapTrackingConfig(cfg.track_min_landmarks, cfg.track_assoc_px, cfg.track_reproj_px,
+                                                cfg.track_sigma_px, cfg.track_kernel_k, cfg.track_max_iters)
+        stats.setdefault("local_map_tracked", 0)
+
+    def set_mode(self, mono: bool | None) -> None:
+        """The run's mode (None: not known yet): active when enabled, or monocular with ``local_ba.monocular``."""
+        self.mono = bool(mono)
+        self.active = self.ba.cfg.enabled or (self.ba.cfg.monocular and self.mono)
+        if self.active:
+            self.timings.setdefault("local_ba", 0.0)
+        else:
+            self.timings.pop("local_ba", None)
+
+    def add_keyframe(self, kf: Keyframe) -> None:
+        if not self.active:
+            return
+        self.ba.add_keyframe(kf.id, kf.frame.intrinsics, kf.depth)
+
+    def add_edge(self, i: int, j: int, rel: Relative) -> None:
+        """The edge's geometric inliers: PnP's, plus the essential matrix's (monocular PnP only sees matches that
+        already have triangulated depth, the new points would never enter a track)."""
+        if not self.active:
+            return
+        use = rel.inliers.copy()
+        if rel.two_view.ok and len(rel.two_view.inliers) == len(use):
+            use |= rel.two_view.inliers
+        self.ba.add_pair(i, j, rel.matches.kpts0[use], rel.matches.kpts1[use])
+
+    def refine(self, cached: Iterable[Keyframe]) -> None:
+        """Local BA over the newest keyframes; its relative poses of consecutive keyframes become (replace) BA edges
+        of the pose graph, so the window's poses, and the tracking frames attached to them, move with it.
+        ``cached``: the keyframes tracking uses, whose sparse structure takes the refined landmarks."""
+        if not self.active:
+            return
+        ba = self.ba
+        with self.timings.timed("local_ba"):
+            res = ba.optimize({k: self.graph.pose(k) for k in ba.keyframes() if k in self.graph})
+            if res is None:
+                return
+            scale = ba.cfg.mono_edge_sigma_scale if self.mono else ba.cfg.edge_sigma_scale
+            edges = []
+            for i, j, T, shared, md in res.edges:
+                s_rot, s_t = sigmas_from_inliers(shared, res.rms_after_px, self.focal(), md, self.graph.config)
+                edges.append((i, j, T, scale * s_rot, scale * s_t))
+            self.graph.set_local_ba_edges(edges)
+            self.stats["local_ba_runs"] += 1
+            if self.local_map is not None:
+                self.local_map.update({**res.fixed_poses, **res.poses}, res.landmarks, res.obs_image,
+                                      res.obs_landmark, res.obs_uv)
+            # Keyframes with sparse (triangulated) structure track and triangulate with the refined landmarks
+            # from now on: otherwise their two-view points would carry the pre-BA scale into the next keyframes.
+            for kf in cached:
+                if kf.depth is None and kf.sparse is not None and kf.id in res.poses:
+                    uv, z = res.points_in(kf.id)
+                    if len(z) >= self.cfg.min_structure_points:
+                        kf.sparse = merge_sparse(kf.sparse, uv, z, self.cfg.assoc_radius_px)
+                        kf.median_depth = float(np.median(kf.sparse.z))
+
+    def track(self, kf: Keyframe, frame: Frame, rel: Relative, pnp: PnPConfig | None = None) -> Relative:
+        """A tracking frame's pose against the latest window's landmarks that ``kf`` observes (its other matches
+        keep the keyframe's own structure, ``track_with_structure``); ``rel`` itself when ``kf`` was not in the
+        window, too few matches have a landmark, or the solve fails."""
+        lm = self.local_map
+        if lm is None or kf.id not in lm:
+            return rel
+        with self.timings.timed("geometry"):
+            m = rel.matches
+            X = lm.points(kf.id, m.kpts0)
+            if np.count_nonzero(np.isfinite(X[:, 0])) < self.track_cfg.min_landmarks:
+                return rel
+            if self.ba.cfg.track_with_structure:
+                miss = np.flatnonzero(~np.isfinite(X[:, 0]))
+                z = structure_depth(kf, m.kpts0[miss], self.cfg)
+                known = miss[z > 0]
+                X[known] = backproject(normalize_points(m.kpts0[known], kf.frame.intrinsics), z[z > 0])
+            r = track(X, m.kpts1, frame.intrinsics, self.track_cfg, rel.T_kc, pnp)
+        if not r.ok:
+            return rel
+        self.stats["local_map_tracked"] += 1
+        return replace(rel, T_kc=r.T_kc, rms_px=r.rms_px)
+
+
+def merge_sparse(old: SparseDepth, uv: np.ndarray, z: np.ndarray, radius: float) -> SparseDepth:
+    """Refined points (``uv``, ``z``) replace a keyframe's sparse depth where they exist; its other points are kept,
+    rescaled by the median refined / old depth ratio of the points both have (one scale in the keyframe)."""
+    old_z = old.lookup(uv, radius)
+    both = old_z > 0
+    ratio = float(np.median(z[both] / old_z[both])) if both.sum() >= 5 else 1.0
+    far = np.ones(len(old), bool)
+    if len(old) and len(uv):
+        d, _ = cKDTree(uv).query(old.uv, k=1, distance_upper_bound=radius)
+        far = ~np.isfinite(d)
+    return SparseDepth(np.vstack((uv, old.uv[far])), np.concatenate((z, ratio * old.z[far])))
