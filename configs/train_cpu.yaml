@@ -1,3 +1,6 @@
+# Step 1 of 4 of the recipe that made the shipped deepmatcher-cpu-v4 (docs/model_card.md, "Reproducing v4 from
+# scratch"): v1, from random weights. Run it to step 541 (v2 started there):
+#   python -m apps.cli train --config configs/train_cpu.yaml --out runs/cpu --max-steps 541
 # CPU preset (deepmatcher-cpu) on 2 cores: 320x240, batch 4, fp32 (see train.amp), coarse + fine losses from the start.
 # Homography pairs of real photos plus synthetic RGB-D scenes (ScanNet layout) with real parallax.
 model:
@@ -22,7 +25,7 @@ optim:
   min_lr_ratio: 0.05
 train:
   device: cpu
-  amp: none  # this host is AVX2-only (no native bf16): bf16 autocast measured ~280 s/step vs fp32 far less; use bf16 only on bf16-capable CPUs/GPUs
+  amp: none  # fp32 as trained (the v1-v4 host was AVX2-only); on the session-9 AMX host bf16 autocast measured no faster per step (docs/model_card.md)
   threads: 2
   ckpt_every_min: 5
   val_every: 200

@@ -1,3 +1,5 @@
+# Step 3 of 4 of the v4 recipe (docs/model_card.md, "Reproducing v4 from scratch"): v3, 700 steps:
+#   python -m apps.cli train --config configs/train_cpu_anneal.yaml --out runs/cpu_anneal
 # Annealing phase after configs/train_cpu_real.yaml (issue #7): start from its weights (model.init) and decay the
 # learning rate to near zero over a short horizon; a touch more exact-geometry data (homography, rendered RGB-D)
 # for sub-pixel fine offsets. Build the teacher pairs first:
@@ -28,7 +30,7 @@ optim:
   min_lr_ratio: 0.02
 train:
   device: cpu
-  amp: none  # this host is AVX2-only (no native bf16): bf16 autocast measured ~280 s/step vs fp32 far less; use bf16 only on bf16-capable CPUs/GPUs
+  amp: none  # fp32 as trained (the v1-v4 host was AVX2-only); on the session-9 AMX host bf16 autocast measured no faster per step (docs/model_card.md)
   threads: 2
   ckpt_every_min: 5
   val_every: 100

@@ -1,3 +1,7 @@
+# Step 4 of 4 of the v4 recipe (docs/model_card.md, "Reproducing v4 from scratch"): v4, 676 steps (the session's
+# 118-minute budget ended it there; --max-steps makes the stop independent of the machine's speed):
+#   python -m apps.cli train --config configs/train_cpu_ema.yaml --out runs/cpu_ema --max-steps 676
+#   python -m matcher.train.export runs/cpu_ema/last.pt --name deepmatcher-cpu-v4
 # Fourth CPU phase (issue #7): continue deepmatcher-cpu-v3 with an EMA of the weights (train.ema_decay), the
 # weights that validation scores and export ships. Session 3 measured ±4 AUC points between consecutive checkpoints
 # of one run on the real evaluation sets; an EMA with a ~140-step half-life averages that noise away. A second,
@@ -32,7 +36,7 @@ optim:
   min_lr_ratio: 0.02
 train:
   device: cpu
-  amp: none  # this host is AVX2-only (no native bf16): bf16 autocast measured ~280 s/step vs fp32 far less; use bf16 only on bf16-capable CPUs/GPUs
+  amp: none  # fp32 as trained (the v1-v4 host was AVX2-only); on the session-9 AMX host bf16 autocast measured no faster per step (docs/model_card.md)
   threads: 2
   ckpt_every_min: 5
   val_every: 100

@@ -49,7 +49,9 @@ class LocalBAConfig:
     """Sliding-window bundle adjustment (``configs/vo.yaml`` section ``local_ba``)."""
 
     enabled: bool = False
-    monocular: bool = True  # on in monocular runs even when not enabled (measured: 2.1 % -> 0.7 % of the path)
+    # on in monocular runs even when not enabled, with a matcher whose keypoints persist (sift/orb/xfeat; measured
+    # 2.1 % -> 0.3 % of the path); DeepMatcher only with enabled (TUM fr2 desk 6.4 -> 15.2 mm with it)
+    monocular: bool = True
     window: int = 8  # newest keyframes optimised (older ones that see their landmarks are held fixed)
     cell_px: float = 2.0  # track grid cell (pixels)
     merge_px: float = 1.5  # keypoints of one image closer than this are one observation (detector-free jitter)

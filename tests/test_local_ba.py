@@ -217,6 +217,26 @@ def test_monocular_runs_get_local_ba_by_default_rgbd_runs_do_not():
         assert ("local_ba" in fe.timings) == mono
 
 
+def test_monocular_default_is_off_for_a_detector_free_matcher_and_enabled_still_wins():
+    """DeepMatcher's keypoints change per pair (``persistent_keypoints`` False): measured worse with monocular BA,
+    so only ``enabled`` turns it on."""
+    from dataclasses import replace
+
+    from dm_vo.matchers import create_matcher
+    from dm_vo.synth.generate import generate_sequence
+    from dm_vo.tracking.frontend import Frontend, drive
+
+    frames = [replace(f, depth=None) for f in generate_sequence(30, size=(192, 144), seed=1, speed=1.0,
+                                                                 textures="procedural")]
+    for enabled in (False, True):
+        matcher = create_matcher("sift", contrast_threshold=0.01)
+        matcher.persistent_keypoints = False  # stands in for a detector-free matcher
+        fe = Frontend(matcher, local_ba=LocalBAConfig(enabled=enabled))
+        tr = drive(fe, frames)
+        assert len(tr.poses) > 20 and fe.mono
+        assert (fe.stats["local_ba_runs"] > 0) == enabled
+
+
 def test_pose_graph_ba_edges_replace_each_other_and_enter_the_final_batch():
     from dm_vo.graph import PoseGraph
 

@@ -55,3 +55,20 @@ def test_export_ships_the_ema_weights(tmp_path):
     assert fl, "two steps at lr 1e-3 should move some weights off their EMA"
     for k in fl:
         assert torch.allclose(net[k].float(), ema[k], rtol=1e-2, atol=1e-3), k
+
+
+def test_export_keeps_the_presets_inference_settings(tmp_path):
+    _, cfg = tiny_cfg(tmp_path)
+    torch.manual_seed(0)
+    ck_path = Trainer(cfg, tmp_path / "run").save("best.pt")
+    wdir = tmp_path / "weights"
+    wdir.mkdir()
+    export(ck_path, name="tiny-v1", weights_dir=wdir)
+    man = json.loads((wdir / "manifest.json").read_text())
+    man["deepmatcher"]["inference"] = {"fine_passes": 2}
+    (wdir / "manifest.json").write_text(json.dumps(man))
+    export(ck_path, name="tiny-v2", weights_dir=wdir)
+    entry = json.loads((wdir / "manifest.json").read_text())["deepmatcher"]
+    assert entry["file"] == "tiny-v2.pt" and entry["inference"] == {"fine_passes": 2}
+    export(ck_path, name="tiny-v3", weights_dir=wdir, keep_inference=False)
+    assert "inference" not in json.loads((wdir / "manifest.json").read_text())["deepmatcher"]

@@ -247,3 +247,28 @@ def test_shipped_train_configs_load(path):
     cfg = load_train_config(path)
     assert cfg.optim.total_steps > cfg.optim.warmup_steps >= 0
     assert cfg.optim.schedule in ("cosine", "step", "constant")
+
+
+def test_every_config_init_is_shipped_or_written_by_an_earlier_recipe_step():
+    # issue #19: a fresh checkout has no runs/; an init is a file in the tree, or the last.pt of the config that
+    # the same recipe runs before it (its documented `--out runs/<name>`), so the v4 recipe is one sequence.
+    import re
+
+    root = Path(__file__).resolve().parents[1]
+    outs = {}
+    for p in sorted((root / "configs").glob("train_*.yaml")):
+        m = re.search(rf"--config configs/{p.name}\s+--out (runs/\S+)", p.read_text())
+        if m:
+            outs[m.group(1)] = p.name
+    for p in sorted((root / "configs").glob("train_*.yaml")):
+        init = load_train_config(p).model.init
+        if init is None:
+            continue
+        if init.startswith("runs/"):
+            run = init.rsplit("/", 1)[0]
+            assert run in outs and outs[run] != p.name, f"{p.name}: init {init} is written by no documented step"
+        else:
+            assert (root / init).is_file(), f"{p.name}: init {init} is not in the tree"
+    chain = ["train_cpu.yaml", "train_cpu_real.yaml", "train_cpu_anneal.yaml", "train_cpu_ema.yaml"]
+    inits = [load_train_config(root / "configs" / c).model.init for c in chain]
+    assert inits[0] is None and [outs[i.rsplit("/", 1)[0]] for i in inits[1:]] == chain[:-1]

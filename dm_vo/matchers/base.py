@@ -40,6 +40,9 @@ class Matcher(ABC):
     """
 
     name: str = "matcher"
+    # The same image gives the same keypoints in every pair (a detector): tracks across keyframes come for free.
+    # A detector-free matcher (DeepMatcher) places new keypoints per pair.
+    persistent_keypoints: bool = True
 
     @abstractmethod
     def extract(self, image: np.ndarray) -> Any: ...

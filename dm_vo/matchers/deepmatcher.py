@@ -47,6 +47,7 @@ class DeepMatcherMatcher(Matcher):
     docs/vo.md "Memory with DeepMatcher"). ``input_sizes`` records the network input used for each image size seen."""
 
     name = "deepmatcher"
+    persistent_keypoints = False
 
     def __init__(
         self,

@@ -92,9 +92,12 @@ class Frontend:
         self.keyframes = KeyframeMemory(cfg, self.keyframe_store, self._extract)
         self.segments = Segments()
         self.reloc = Relocalizer(cfg, self.relpose, self.keyframes, self.segments)
-        # Local BA: on when enabled, or in a monocular run with local_ba.monocular (active once the mode is known).
-        self.ba_hook = (LocalBAHook(local_ba, cfg, self.graph, self.keyframes.focal, self.stats, self.timings)
-                        if local_ba is not None and (local_ba.enabled or local_ba.monocular) else None)
+        # Local BA: on when enabled, or in a monocular run with local_ba.monocular and a matcher with persistent
+        # keypoints (active once the mode is known).
+        mono_ba = local_ba is not None and local_ba.monocular and getattr(matcher, "persistent_keypoints", True)
+        self.ba_hook = (LocalBAHook(local_ba, cfg, self.graph, self.keyframes.focal, self.stats, self.timings,
+                                    monocular=mono_ba)
+                        if local_ba is not None and (local_ba.enabled or mono_ba) else None)
         self.builder = GraphBuilder(self.graph, cfg, self.keyframes, self.segments, self.relpose, self.reloc,
                                     loop_detector, self.ba_hook, self.stats, self.timings)
         self.reuse = KeyframeReuse(cfg, self.graph, self.keyframes, self.segments, self.relpose, self.reloc,

@@ -28,8 +28,9 @@ class LocalBAHook:
     """``add_keyframe`` / ``add_edge`` as the graph grows, ``refine`` after each new keyframe."""
 
     def __init__(self, cfg: LocalBAConfig, frontend: FrontendConfig, graph: PoseGraph, focal: Callable[[], float],
-                 stats: dict[str, int], timings: Timings):
+                 stats: dict[str, int], timings: Timings, monocular: bool | None = None):
         self.ba = LocalBA(cfg, (frontend.depth_min, frontend.depth_max))
+        self.on_in_mono = cfg.monocular if monocular is None else monocular  # BA in monocular runs
         self.cfg = frontend
         self.graph = graph
         self.focal = focal
@@ -43,9 +44,10 @@ class LocalBAHook:
         stats.setdefault("local_map_tracked", 0)
 
     def set_mode(self, mono: bool | None) -> None:
-        """The run's mode (None: not known yet): active when enabled, or monocular with ``local_ba.monocular``."""
+        """The run's mode (None: not known yet): active when enabled, or monocular with ``monocular`` (the config's
+        ``local_ba.monocular``; the frontend turns it off for a detector-free matcher)."""
         self.mono = bool(mono)
-        self.active = self.ba.cfg.enabled or (self.ba.cfg.monocular and self.mono)
+        self.active = self.ba.cfg.enabled or (self.on_in_mono and self.mono)
         if self.active:
             self.timings.setdefault("local_ba", 0.0)
         else:

@@ -1,19 +1,20 @@
-"""Training configuration: dataclasses with defaults, merged with a YAML file (``configs/train_*.yaml``)."""
+"""Training configuration: dataclasses with defaults, merged with a YAML file (``configs/train_*.yaml``) and
+``--set`` overrides by ``matcher.config_merge.merge_config``."""
 
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import yaml
 
+from matcher.config_merge import merge_config, read_yaml_mapping
 from matcher.errors import MatcherError
 from matcher.train.homography_data import HomographyConfig
 from matcher.train.losses import LossConfig
 from matcher.train.realmv_data import TeacherConfig
-from matcher.train.rgbd_data import RGBDConfig
+from matcher.train.rgbd_data import RGBDConfig, wide_rgbd_config
 
 
 @dataclass
@@ -35,13 +36,19 @@ class DataSection:
     val_fraction: float = 0.05
     rgbd_roots: list = field(default_factory=list)  # ScanNet-layout scene dirs (or dirs of scenes) for training
     rgbd_val_roots: list = field(default_factory=list)  # held-out scenes for validation
+    # a second RGB-D source, ``rgbd_wide`` in the mix, sampled at wide baselines (data.rgbd_wide: frame gap,
+    # overlap, occlusion check); the same scene layout, often the same scenes as rgbd_roots
+    rgbd_wide_roots: list = field(default_factory=list)
+    rgbd_wide_val_roots: list = field(default_factory=list)
     scannet_index: str | None = None  # LoFTR pair-index file for a real ScanNet export
     scannet_root: str | None = None
     teacher_root: str | None = None  # apps/build_teacher_pairs.py output (directory with index.json): source realmv
     teacher_val_sets: list = field(default_factory=lambda: ["mv_bundler_et_kermit/kermit"])  # whole sets held out
-    mix: dict = field(default_factory=lambda: {"homography": 1.0, "rgbd": 1.0, "scannet": 1.0, "realmv": 1.0})
+    mix: dict = field(default_factory=lambda: {"homography": 1.0, "rgbd": 1.0, "rgbd_wide": 1.0, "scannet": 1.0,
+                                               "realmv": 1.0})
     homography: HomographyConfig = field(default_factory=HomographyConfig)
     rgbd: RGBDConfig = field(default_factory=RGBDConfig)
+    rgbd_wide: RGBDConfig = field(default_factory=wide_rgbd_config)
     teacher: TeacherConfig = field(default_factory=TeacherConfig)
 
 
@@ -84,38 +91,14 @@ class TrainConfig:
     loss: LossConfig = field(default_factory=LossConfig)
 
 
-def _merge(obj: Any, d: dict, where: str) -> Any:
-    """Recursively merge a dict into a dataclass instance, rejecting unknown keys."""
-    if not isinstance(d, dict):
-        raise MatcherError(f"{where}: expected a mapping, got {type(d).__name__}")
-    names = {f.name: f for f in dataclasses.fields(obj)}
-    for k, v in d.items():
-        if k not in names:
-            raise MatcherError(f"{where}: unknown key '{k}'; valid keys: {', '.join(sorted(names))}")
-        cur = getattr(obj, k)
-        if dataclasses.is_dataclass(cur) and isinstance(v, dict):
-            _merge(cur, v, f"{where}.{k}")
-        elif isinstance(cur, tuple) and isinstance(v, (list, tuple)):
-            setattr(obj, k, tuple(v))
-        else:
-            setattr(obj, k, v)
-    return obj
-
-
 def load_train_config(path: str | Path | None, overrides: dict | None = None) -> TrainConfig:
-    """Defaults ← YAML file ← overrides (a nested dict)."""
+    """Defaults ← YAML file ← overrides (a nested dict, e.g. ``--set``), by ``matcher.config_merge``."""
     cfg = TrainConfig()
     if path is not None:
-        p = Path(path)
-        if not p.is_file():
-            raise MatcherError(f"{p}: training config not found; see configs/train_cpu.yaml")
-        try:
-            d = yaml.safe_load(p.read_text()) or {}
-        except yaml.YAMLError as e:
-            raise MatcherError(f"{p}: invalid YAML ({str(e).splitlines()[0]})") from e
-        _merge(cfg, d, str(p))
+        data = read_yaml_mapping(path, hint="see configs/train_cpu.yaml", what="training config")
+        cfg = merge_config(cfg, data, str(path))
     if overrides:
-        _merge(cfg, overrides, "overrides")
+        cfg = merge_config(cfg, overrides, "overrides")
     return cfg
 
 

@@ -59,10 +59,13 @@ def load_any(path: str | Path):
 
 
 def export(train_ckpt: str | Path, name: str | None = None, weights_dir: str | Path | None = None,
-           make_default: bool = True) -> tuple[Path, str]:
-    """Write ``<weights_dir>/<name>.pt`` (fp16) and register it in that folder's manifest; returns (path, sha256)."""
+           make_default: bool = True, keep_inference: bool = True) -> tuple[Path, str]:
+    """Write ``<weights_dir>/<name>.pt`` (fp16) and register it in that folder's manifest; returns (path, sha256).
+
+    ``keep_inference``: the preset's manifest entry keeps its ``inference`` settings (refinement passes, input
+    size) for the new file, as the weights they replace were shipped with; False drops them."""
     from matcher.checkpoint import save_checkpoint
-    from matcher.weights import WEIGHTS_DIR, register_weights, sha256_file
+    from matcher.weights import WEIGHTS_DIR, read_manifest, register_weights, sha256_file
 
     ck = _read(train_ckpt)
     if ck.get("format") != TRAIN_FORMAT:
@@ -84,7 +87,10 @@ def export(train_ckpt: str | Path, name: str | None = None, weights_dir: str | P
         "ema": bool(ck.get("ema")),
     }
     save_checkpoint(out, net, meta=meta, half=True)
-    register_weights(ck["preset"], out, make_default=make_default, path=wdir / "manifest.json")
+    manifest = wdir / "manifest.json"
+    old = read_manifest(manifest).get(ck["preset"]) if keep_inference else None
+    register_weights(ck["preset"], out, make_default=make_default, path=manifest,
+                     inference=(old or {}).get("inference"))
     return out, sha256_file(out)
 
 
@@ -94,9 +100,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--name", default=None, help="file name without .pt (default <preset>-v1)")
     ap.add_argument("--weights-dir", default=None, help="target folder with manifest.json (default matcher/weights)")
     ap.add_argument("--no-default", action="store_true", help="do not make this preset the manifest's default")
+    ap.add_argument("--reset-inference", action="store_true",
+                    help="drop the preset's manifest inference settings (default: the new file keeps them)")
     args = ap.parse_args(argv)
     try:
-        out, digest = export(args.checkpoint, args.name, args.weights_dir, not args.no_default)
+        out, digest = export(args.checkpoint, args.name, args.weights_dir, not args.no_default,
+                             keep_inference=not args.reset_inference)
     except MatcherError as e:
         print(f"export: error: {e}", file=sys.stderr)
         return 1

@@ -30,12 +30,20 @@ class RGBDConfig:
     """Pair selection and loading options."""
 
     overlap_range: tuple[float, float] = (0.4, 0.8)
+    # frame-index gap (after frame_step) a pair must also lie in, e.g. (10, 60) for wide baselines; None: any gap
+    gap_range: tuple[int, int] | None = None
     frame_step: int = 1  # use every n-th frame of a scene when building pairs
     max_frames: int = 400  # per scene, after frame_step
     grid: tuple[int, int] = (30, 40)  # points per frame for the covisibility estimate
     depth_scale: float = 1000.0  # depth PNG units per metre
     depth_check: float | None = None  # relative depth tolerance for labels (off, spec §4)
     photometric: PhotometricConfig = field(default_factory=lambda: PhotometricConfig(strength=0.5))
+
+
+def wide_rgbd_config() -> RGBDConfig:
+    """Wide-baseline pair selection (issue #20): frame gaps 10–60, overlap down to 0.1, and the occlusion check on
+    (a label only where the destination depth agrees within 5 %), since wide gaps see around depth edges."""
+    return RGBDConfig(overlap_range=(0.1, 0.8), gap_range=(10, 60), depth_check=0.05)
 
 
 def _read_matrix(path: Path, shape: tuple[int, int] | None = None) -> np.ndarray:
@@ -134,9 +142,10 @@ class Scene:
             ov[a] = vis.mean(1)
         sym = np.minimum(ov, ov.T)
         lo, hi = self.cfg.overlap_range
+        g_lo, g_hi = self.cfg.gap_range if self.cfg.gap_range is not None else (1, F_)
         out = []
         for a in range(F_):
-            for b in range(a + 1, F_):
+            for b in range(a + max(1, int(g_lo)), min(F_, a + int(g_hi) + 1)):
                 if lo <= sym[a, b] <= hi:
                     out.append((self.ids[a], self.ids[b], float(sym[a, b])))
         return out

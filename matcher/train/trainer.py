@@ -28,7 +28,7 @@ from matcher.train.config import TrainConfig, config_to_dict
 from matcher.train.ema import ModelEMA, training_weights
 from matcher.train.homography_data import HomographyPairs, PhotoCache, list_photos, split_photos
 from matcher.train.realmv_data import TeacherPairs, read_teacher_index, resolve_photos_root, split_by_set
-from matcher.train.rgbd_data import RGBDPairs, read_pair_index, scan_scenes
+from matcher.train.rgbd_data import RGBDConfig, RGBDPairs, read_pair_index, scan_scenes
 from matcher.train.step import TrainStep, collate
 from matcher.train.validate import evaluate_batches
 
@@ -158,6 +158,22 @@ class DataMix:
         return collate([self.slot(step, rank * bs + k, width) for k in range(bs)])
 
 
+def _add_rgbd_source(sources: dict, val_sources: dict, name: str, roots: list, val_roots: list, rcfg: RGBDConfig,
+                     hw: tuple[int, int], seed: int, val_seed: int, log) -> None:
+    """Rendered / exported RGB-D scenes as training source ``name`` (and its validation pairs, seed + ``val_seed``),
+    sampled by ``rcfg`` (frame gap, covisibility)."""
+    what = f"gap {rcfg.gap_range}, covisibility {rcfg.overlap_range}"
+    if roots:
+        recs = scan_scenes([_resolve(r) for r in roots], rcfg)
+        sources[name] = RGBDPairs(recs, hw, seed, rcfg, True, name)
+        log(f"{name}: {len(recs)} training pairs ({what})")
+    if val_roots:
+        vrecs = scan_scenes([_resolve(r) for r in val_roots], rcfg)
+        if vrecs:
+            val_sources[name] = RGBDPairs(vrecs, hw, seed + val_seed, rcfg, False, name)
+        log(f"{name} val: {len(vrecs)} pairs")
+
+
 def build_data(cfg: TrainConfig, log=print) -> tuple[DataMix, dict[str, list[dict]]]:
     """Training mix and fixed validation batches per source."""
     d = cfg.data
@@ -172,15 +188,10 @@ def build_data(cfg: TrainConfig, log=print) -> tuple[DataMix, dict[str, list[dic
         if val_p:
             val_sources["homography"] = HomographyPairs(val_p, hw, d.seed + 1000, d.homography, True, PhotoCache(2 * max(hw)))
         log(f"homography: {len(train_p)} train photos, {len(val_p)} held out")
-    if d.rgbd_roots:
-        recs = scan_scenes([_resolve(r) for r in d.rgbd_roots], d.rgbd)
-        sources["rgbd"] = RGBDPairs(recs, hw, d.seed, d.rgbd, True, "rgbd")
-        log(f"rgbd: {len(recs)} covisible training pairs")
-    if d.rgbd_val_roots:
-        vrecs = scan_scenes([_resolve(r) for r in d.rgbd_val_roots], d.rgbd)
-        if vrecs:
-            val_sources["rgbd"] = RGBDPairs(vrecs, hw, d.seed + 2000, d.rgbd, False, "rgbd")
-        log(f"rgbd val: {len(vrecs)} covisible pairs")
+    for name, roots, val_roots, rcfg, val_seed in (("rgbd", d.rgbd_roots, d.rgbd_val_roots, d.rgbd, 2000),
+                                                    ("rgbd_wide", d.rgbd_wide_roots, d.rgbd_wide_val_roots,
+                                                     d.rgbd_wide, 4000)):
+        _add_rgbd_source(sources, val_sources, name, roots, val_roots, rcfg, hw, d.seed, val_seed, log)
     if d.scannet_index:
         srecs = read_pair_index(_resolve(d.scannet_index), _resolve(d.scannet_root) or ".")
         sources["scannet"] = RGBDPairs(srecs, hw, d.seed, d.rgbd, True, "scannet")
