@@ -97,6 +97,20 @@ def flip_bytes(data: bytes, draw: st.DataObject) -> bytes:
     return bytes(buf)
 
 
+def check_log_frames(frames, shape: tuple[int, int], expected: Callable[[float], Any] | None = None) -> None:
+    """Frames a log reader gave are well formed: uint8 images of ``shape`` (H, W), increasing timestamps, a
+    positive focal; with ``expected`` (timestamp -> image written at it) the images equal what was written."""
+    import numpy as np
+
+    last = -np.inf
+    for f in frames:
+        assert f.image.dtype == np.uint8 and f.image.shape[:2] == shape
+        assert f.timestamp > last and f.intrinsics.fx > 0
+        last = f.timestamp
+        if expected is not None:
+            np.testing.assert_array_equal(f.image, expected(f.timestamp))
+
+
 class IntactFiles(dict):
     """variant -> bytes of an intact file; a short repr keeps hypothesis' failure reports readable."""
 

@@ -20,7 +20,7 @@ pytest.importorskip("hypothesis")  # the test extra; without it the default suit
 from hypothesis import given, strategies as st  # noqa: E402
 
 from dm_vo.sources import open_source
-from tests.fuzz_support import IntactFiles, flip_bytes, fuzz_settings, outcome, quiet_sources  # noqa: F401 (quiet_sources: autouse fixture)
+from tests.fuzz_support import IntactFiles, check_log_frames, flip_bytes, fuzz_settings, outcome, quiet_sources  # noqa: F401 (quiet_sources: autouse fixture)
 from tests.test_sources_mcap import H, W, _foxglove_descriptor, textured, write_foxglove, write_ros2
 
 pytestmark = pytest.mark.slow
@@ -106,13 +106,7 @@ def read_frames(path: Path, **options):
 
 def check_frames(frames, variant: str | None) -> None:
     """Frames are well formed and in time order; with ``variant`` their images equal what was written."""
-    last = -np.inf
-    for f in frames:
-        assert f.image.dtype == np.uint8 and f.image.shape[:2] == (H, W)
-        assert f.timestamp > last and f.intrinsics.fx > 0
-        last = f.timestamp
-        if variant is not None:
-            np.testing.assert_array_equal(f.image, expected_image(variant, f.timestamp))
+    check_log_frames(frames, (H, W), None if variant is None else lambda t: expected_image(variant, t))
 
 
 @fuzz_settings(300)

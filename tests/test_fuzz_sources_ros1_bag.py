@@ -17,7 +17,7 @@ pytest.importorskip("hypothesis")  # the test extra; without it the default suit
 from hypothesis import given, strategies as st  # noqa: E402
 
 from dm_vo.sources import open_source
-from tests.fuzz_support import IntactFiles, flip_bytes, fuzz_settings, outcome, quiet_sources  # noqa: F401 (quiet_sources: autouse fixture)
+from tests.fuzz_support import IntactFiles, check_log_frames, flip_bytes, fuzz_settings, outcome, quiet_sources  # noqa: F401 (quiet_sources: autouse fixture)
 from tests.test_sources_ros1_bag import H, W, image, write_bag
 
 pytestmark = pytest.mark.slow
@@ -63,13 +63,8 @@ def read_frames(path: Path, **options):
 
 
 def check_frames(frames, exact: bool) -> None:
-    last = -np.inf
-    for f in frames:
-        assert f.image.dtype == np.uint8 and f.image.shape[:2] == (H, W)
-        assert f.timestamp > last and f.intrinsics.fx > 0
-        last = f.timestamp
-        if exact:  # the writer stamps frame i at 100 + i / 10 s
-            np.testing.assert_array_equal(f.image, image(int(round((f.timestamp - 100.0) * 10))))
+    # the writer stamps frame i at 100 + i / 10 s
+    check_log_frames(frames, (H, W), (lambda t: image(int(round((t - 100.0) * 10)))) if exact else None)
 
 
 @fuzz_settings(300)
