@@ -7,7 +7,7 @@ import argparse
 import json
 from pathlib import Path
 
-from apps.arg_types import non_negative_int
+from apps.arg_types import non_negative_float, non_negative_int
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -25,6 +25,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--depth-topic", help="depth topic of a log (default: auto-detected when present)")
     p.add_argument("--intrinsics", help="'fx,fy,cx,cy[,k1,k2,p1,p2,k3]' or a calibration file (overrides the source)")
     p.add_argument("--no-depth", action="store_true", help="ignore depth and run monocular")
+    p.add_argument("--rolling-shutter", type=non_negative_float, default=None, metavar="MS",
+                   help="the camera's rolling-shutter readout, first row to last, in ms (0: global shutter; default: "
+                        "the source's camera, e.g. 27 for TUM fr1's Kinect, else 0)")
     p.add_argument("--max-frames", type=non_negative_int, default=0, help="stop after N frames (0: all)")
     p.add_argument("--rerun", nargs="?", const=True, default=None, metavar="URL", type=rerun_target,
                    help="also stream to a running rerun viewer (optional gRPC URL, or 'spawn' to start one)")
@@ -64,7 +67,9 @@ def _run(args: argparse.Namespace) -> int:
     if args.max_frames:
         overrides["max_frames"] = args.max_frames
     if args.no_depth:
-        overrides["frontend"] = {"use_depth": False}
+        overrides.setdefault("frontend", {})["use_depth"] = False
+    if args.rolling_shutter is not None:
+        overrides.setdefault("frontend", {})["rolling_shutter_ms"] = args.rolling_shutter
     cfg = load_vo_config(args.config, overrides, "command line")
     out = Path(args.out) if args.out else default_out_dir(args.source)
     check_output(out, "run", inputs=[args.source, *([args.config] if args.config else [])], overwrite=args.overwrite)

@@ -21,6 +21,7 @@ class Intrinsics:
     width: int
     height: int
     dist: tuple[float, ...] | None = None  # OpenCV (k1, k2, p1, p2[, k3, ...]); None means undistorted
+    readout_s: float = 0.0  # rolling shutter: seconds from reading the first row to the last (0: global shutter)
 
     @property
     def K(self) -> np.ndarray:
@@ -30,8 +31,17 @@ class Intrinsics:
         """Intrinsics of the same camera resized to ``width`` x ``height`` (pixel-centre convention)."""
         sx, sy = width / self.width, height / self.height
         return Intrinsics(
-            self.fx * sx, self.fy * sy, (self.cx + 0.5) * sx - 0.5, (self.cy + 0.5) * sy - 0.5, width, height, self.dist
+            self.fx * sx, self.fy * sy, (self.cx + 0.5) * sx - 0.5, (self.cy + 0.5) * sy - 0.5, width, height, self.dist,
+            self.readout_s,
         )
+
+
+@dataclass(frozen=True)
+class CameraVelocity:
+    """Body velocity of a camera in its own frame: ``v`` [3] map units/s, ``w`` [3] rad/s (rolling shutter)."""
+
+    v: np.ndarray
+    w: np.ndarray
 
 
 @dataclass
@@ -51,6 +61,7 @@ class Frame:
     gt_pose: np.ndarray | None = None
     name: str = ""  # file name or message id, for error messages and logs
     meta: dict = field(default_factory=dict)
+    velocity: CameraVelocity | None = None  # set by the tracker: the camera's motion at capture (rolling shutter)
 
 
 @dataclass

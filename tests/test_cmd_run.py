@@ -45,7 +45,24 @@ def test_run_folder_with_depth(seq_dirs, tmp_path, capsys, monkeypatch):
     assert s["matcher"] == "sift" and s["matcher_choice"]["requested"] == "auto"
     assert s["matcher_choice"]["reason"] in lines[0]
     assert s["mode"] == "rgbd" and s["tracked_frames"] == 14 and s["ate"]["rmse"] < 0.02
+    assert s["rolling_shutter"] == {"readout_ms": 0, "frames": 0}  # a global-shutter source
     assert len(read_tum(out / "trajectory.tum")) == 14
+
+
+def test_run_rolling_shutter_flag(seq_dirs, tmp_path, capsys):
+    """``--rolling-shutter MS`` gives the camera a readout: every frame after the first is rectified with its
+    velocity; a negative value is a usage error before any work."""
+    folder, _ = seq_dirs
+    out = tmp_path / "rs"
+    assert main(["run", str(folder), "--out", str(out), "--no-progress", "--matcher", "sift",
+                 "--rolling-shutter", "20"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["rolling_shutter"]["readout_ms"] == 20.0
+    assert s["tracked_frames"] == 14 and s["rolling_shutter"]["frames"] == 13
+    capsys.readouterr()
+    assert main(["run", str(folder), "--out", str(tmp_path / "bad"), "--rolling-shutter", "-1"]) == 2
+    assert "--rolling-shutter" in _err_line(capsys)
+    assert not (tmp_path / "bad").exists()
 
 
 def test_run_mcap_monocular_default_out_dir(seq_dirs, tmp_path, monkeypatch):

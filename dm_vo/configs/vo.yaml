@@ -65,6 +65,10 @@ frontend:
   reloc_verify_after_gap: true
   reuse_keyframes: true
   reuse_candidates: 3
+  # Rolling-shutter readout of the camera, first row to last, in ms: each keypoint is moved to the frame's timestamp
+  # with the camera's velocity (from the neighbouring tracked poses) before PnP. null: the source's camera (TUM fr1:
+  # 27, measured; other sources 0); 0: global shutter. `dm-vo run --rolling-shutter MS` sets it. docs/vo.md.
+  rolling_shutter_ms: null
 two_view:
   method: prosac
   threshold_px: 1.0

@@ -28,6 +28,9 @@ TUM_CAMERAS: dict[str, tuple[float, float, float, float, tuple[float, ...] | Non
     "fr3": (535.4, 539.2, 320.1, 247.6, None),
 }
 TUM_SIZE = (640, 480)
+# Rolling-shutter readout of a TUM camera's colour sensor where it was measured: fr1's Kinect v1, from RGB-D PnP
+# against the mocap ground truth on TUM fr1 xyz (docs/vo.md, "Rolling shutter"; 20-35 ms all helped, 25-30 best).
+TUM_READOUT_S: dict[str, float] = {"fr1": 0.027}
 
 
 @dataclass(frozen=True)
@@ -42,10 +45,11 @@ class CameraSpec:
     width: int | None = None
     height: int | None = None
     origin: str = "intrinsics"  # where they came from, for error messages
+    readout_s: float = 0.0  # rolling-shutter readout, first row to last (0: global shutter)
 
     @classmethod
     def from_intrinsics(cls, K: Intrinsics, origin: str = "intrinsics") -> "CameraSpec":
-        return cls(K.fx, K.fy, K.cx, K.cy, K.dist, K.width, K.height, origin)
+        return cls(K.fx, K.fy, K.cx, K.cy, K.dist, K.width, K.height, origin, K.readout_s)
 
     def for_image(self, width: int, height: int, what: str = "") -> Intrinsics:
         """Intrinsics for a ``width`` x ``height`` image; DmVoError if the calibration cannot be for it."""
@@ -56,9 +60,10 @@ class CameraSpec:
                     f"{where}: calibration ({self.origin}) is for {self.width}x{self.height} images but the images are "
                     f"{width}x{height}; pass --intrinsics fx,fy,cx,cy for this image size"
                 )
-            K = Intrinsics(self.fx, self.fy, self.cx, self.cy, self.width, self.height, self.dist).scaled(width, height)
+            K = Intrinsics(self.fx, self.fy, self.cx, self.cy, self.width, self.height, self.dist,
+                           self.readout_s).scaled(width, height)
         else:
-            K = Intrinsics(self.fx, self.fy, self.cx, self.cy, int(width), int(height), self.dist)
+            K = Intrinsics(self.fx, self.fy, self.cx, self.cy, int(width), int(height), self.dist, self.readout_s)
         check_intrinsics(K, where)
         return K
 
@@ -214,4 +219,5 @@ def tum_camera_for_path(path: str | Path) -> CameraSpec | None:
         return None
     key = f"fr{hits[-1]}"
     fx, fy, cx, cy, dist = TUM_CAMERAS[key]
-    return CameraSpec(fx, fy, cx, cy, dist, TUM_SIZE[0], TUM_SIZE[1], origin=f"TUM {key} default calibration")
+    return CameraSpec(fx, fy, cx, cy, dist, TUM_SIZE[0], TUM_SIZE[1], origin=f"TUM {key} default calibration",
+                      readout_s=TUM_READOUT_S.get(key, 0.0))

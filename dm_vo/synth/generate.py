@@ -16,7 +16,7 @@ options and whether the photo collection is present (``textures="procedural"`` r
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Iterator
 
 import cv2
@@ -24,6 +24,7 @@ import numpy as np
 
 from dm_vo.synth.photometric import PhotometricConfig, apply_sensor, exposure_curve, motion_blur, vignette
 from dm_vo.synth.render import Renderer, RenderOutput
+from dm_vo.synth.rolling_shutter import RollingShutterRenderer, pose_at
 from dm_vo.synth.scene import Scene, make_scene
 from dm_vo.synth.trajectory import TrajectoryConfig, make_trajectory
 from dm_vo.types import Frame, Intrinsics
@@ -39,6 +40,7 @@ class SynthConfig:
     photo_dir: str | None = None  # default: $DMVO_PHOTOS, $DMVO_DATA/photos, ../shared/data/photos
     texture_size: int = 512
     keep_surface: bool = False  # put surface ids / coordinates into Frame.meta (for tests)
+    readout_s: float = 0.0  # rolling shutter: rows read over this many seconds, centred on the timestamp (0: global)
     trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
     photometric: PhotometricConfig = field(default_factory=PhotometricConfig)
 
@@ -83,7 +85,7 @@ class SynthSequence:
         self.n_frames = int(n_frames)
         ss_scene, ss_traj, ss_photo, ss_noise = np.random.SeedSequence(self.seed).spawn(4)
         c = self.config
-        self.intrinsics = make_intrinsics(c.width, c.height, c.focal_factor)
+        self.intrinsics = replace(make_intrinsics(c.width, c.height, c.focal_factor), readout_s=float(c.readout_s))
         self.scene: Scene = make_scene(np.random.default_rng(ss_scene), c.n_objects, c.textures, c.photo_dir,
                                        c.texture_size)
         self.poses = make_trajectory(np.random.default_rng(ss_traj), self.scene, self.n_frames, c.trajectory)
@@ -91,13 +93,17 @@ class SynthSequence:
         self.gains = exposure_curve(np.random.default_rng(ss_photo), self.n_frames, c.photometric)
         self._noise_seed = ss_noise
         self.renderer = Renderer(self.scene, self.intrinsics)
+        self._rolling = RollingShutterRenderer(self.scene, self.intrinsics) if c.readout_s > 0 else None
         self._vig = vignette((c.height, c.width), c.photometric.vignetting) if c.photometric.vignetting > 0 else None
 
     def __len__(self) -> int:
         return self.n_frames
 
     def render(self, i: int) -> RenderOutput:
-        """The clean render (no camera effects) of frame ``i``."""
+        """The clean render (no camera effects) of frame ``i`` (row by row with a rolling shutter)."""
+        if self._rolling is not None:
+            fps = self.config.trajectory.fps
+            return self._rolling.render(lambda s: pose_at(self.poses, i + s * fps))
         return self.renderer.render(self.poses[i])
 
     def _flow(self, i: int, depth: np.ndarray, step: int = 4) -> np.ndarray:

@@ -46,6 +46,7 @@ class FrontendConfig:
     reloc_verify_after_gap: bool = True  # first frame after skipped/lost ones: tracking needs the reloc_min_* too
     reuse_keyframes: bool = True  # revisited place: track an old keyframe there (+ loop factor) instead of a new one
     reuse_candidates: int = 3  # nearest old keyframes (by pose) tried before a new keyframe is made
+    rolling_shutter_ms: float | None = None  # camera readout, first row to last (None: the source's camera; 0: off)
 
     RANGES: ClassVar[dict] = {  # checked by dm_vo.config_merge.merge_config
         "recent_keyframes": at_least(1), "kf_min_inliers": NON_NEGATIVE, "kf_inlier_ratio": FRACTION,
@@ -58,6 +59,7 @@ class FrontendConfig:
         "min_structure_points": NON_NEGATIVE, "scale_seed_points": at_least(1), "direct_pnp_reproj_px": POSITIVE,
         "reloc_candidates": at_least(1), "reloc_min_inliers": at_least(1), "reloc_min_inlier_ratio": FRACTION,
         "reloc_min_score": between(-1, 1), "reloc_cache_keyframes": NON_NEGATIVE, "reuse_candidates": at_least(1),
+        "rolling_shutter_ms": NON_NEGATIVE,
     }
 
     def validate(self) -> str | None:

@@ -45,6 +45,7 @@ from dm_vo.tracking.keyframe_store import KeyframeStore, MemoryKeyframeStore
 from dm_vo.tracking.keyframes import Keyframe, KeyframeMemory
 from dm_vo.tracking.local_ba_hook import LocalBAHook
 from dm_vo.tracking.mono_init import MonoInitializer, MonoInitReady
+from dm_vo.tracking.motion import MotionModel
 from dm_vo.tracking.recent import RecentTracker
 from dm_vo.tracking.relative_pose import Relative, RelativePose
 from dm_vo.tracking.relocalization import Relocalizer
@@ -57,7 +58,7 @@ from dm_vo.types import Frame
 
 STATS = ("frames", "tracked", "skipped", "lost_frames", "tracking_losses", "segments", "reconnections",
          "loop_closures", "rotation_only", "relocalizations", "keyframe_reuses", "invalid_depth_frames",
-         "keyframes_without_depth", "local_ba_runs")
+         "keyframes_without_depth", "local_ba_runs", "rolling_shutter_frames", "rolling_shutter_ms")
 
 
 class Frontend:
@@ -104,6 +105,7 @@ class Frontend:
                                    self.builder, self.stats)
         self.recent = RecentTracker(self.keyframes, self.segments, self.relpose, self.reloc)
         self.mono_init = MonoInitializer(matcher, cfg, self.tv_cfg, self.timings)
+        self.motion = MotionModel(cfg.rolling_shutter_ms, self.stats)  # camera velocity for rolling-shutter cameras
         self._records = FrameRecords()  # per tracked frame: index, time, keyframe, T_kc, ground truth
         self._mono: bool | None = None
         self._mode_fixed = False  # mono / RGB-D is decided by the first keyframe
@@ -135,7 +137,7 @@ class Frontend:
     def process(self, frame: Frame) -> FrameResult:
         self.stats["frames"] += 1
         t0 = dict(self.timings)
-        res = self._process(self.gate.usable_depth(frame))
+        res = self._process(self.gate.usable_depth(self.motion.prepare(frame)))
         if not self._mode_fixed and self.keyframes.next_id > 0:
             self._mode_fixed = True
             if self.mono and self.stats["invalid_depth_frames"]:
@@ -187,6 +189,7 @@ class Frontend:
                 return self._resume(frame, feats, *found)
             return self._lose(frame, feats, "too few inliers against the keyframe")
         self._lost = 0
+        rel = self.motion.retrack(frame, kf, self.graph.pose(kf.id), rel, self.relpose, refine, self.timings)
         pose = self._last_pose = self.graph.pose(kf.id) @ rel.T_kc
         if kf.first_inliers == 0:
             self.keyframes.set_first_inliers(kf, max(rel.two_view.num_inliers, rel.num_inliers))
@@ -197,7 +200,6 @@ class Frontend:
         reused = self.reuse.reuse(frame, feats, kf, rel, pose) if needs else None
         if reused is not None:
             kf, rel = reused  # tracked against the revisited keyframe instead of making a new one
-            pose = self._last_pose = self.graph.pose(kf.id) @ rel.T_kc
             reason = f"revisited keyframe {kf.id}"
         elif needs:
             if refine is False:
@@ -207,16 +209,21 @@ class Frontend:
                 rel = refined if refined is not None else rel
             event = self._add_keyframe(frame, feats, kf, rel)
             if event is not None:
+                self.motion.remember(frame, event.pose)
                 self.stats["tracked"] += 1
                 return FrameResult(frame.index, frame.timestamp, "keyframe", event.pose, event.kf_id, rel.matches,
                                    rel.inliers, keyframes=[event])
         if self.ba_hook is not None:
             rel = self.ba_hook.track(kf, frame, rel, self.relpose.pnp_cfg)  # against the window's landmarks
-            pose = self._last_pose = self.graph.pose(kf.id) @ rel.T_kc
-        self._records.append(frame.index, frame.timestamp, kf.id, rel.T_kc, frame.gt_pose)
         self.stats["tracked"] += 1
-        return FrameResult(frame.index, frame.timestamp, "tracked", pose, kf.id, rel.matches, rel.inliers,
-                           reason=reason)
+        return self._tracked(frame, kf, rel, reason)
+
+    def _tracked(self, frame: Frame, kf: Keyframe, rel: Relative, reason: str = "") -> FrameResult:
+        """``frame`` tracked against ``kf``: recorded, and its pose kept for the next frame's motion."""
+        pose = self._last_pose = self.graph.pose(kf.id) @ rel.T_kc
+        self._records.append(frame.index, frame.timestamp, kf.id, rel.T_kc, frame.gt_pose)
+        self.motion.remember(frame, pose)
+        return FrameResult(frame.index, frame.timestamp, "tracked", pose, kf.id, rel.matches, rel.inliers, reason=reason)
 
     def _extract(self, image: np.ndarray) -> Any:
         with self.timings.timed("matcher"):
@@ -240,7 +247,7 @@ class Frontend:
             self.graph.add_pose(new.id, self.graph.pose(ref.id) @ rel.T_kc)
             self.builder.edge(ref.id, new.id, rel, ref.median_depth)
         self._kf_baselines.append(float(np.linalg.norm(rel.T_kc[:3, 3])))
-        self._register(new)
+        self.builder.register(new)
         self.builder.link_recent(new, ref, self._gap)
         mem.make_current(new)
         self._records.append(frame.index, frame.timestamp, new.id, np.eye(4), frame.gt_pose)
@@ -254,23 +261,6 @@ class Frontend:
         pose = self._last_pose = self.graph.pose(new.id)
         return KeyframeEvent(new.id, frame, pose, uv, zc, new.descriptor, new.depth)
 
-    def _register(self, kf: Keyframe) -> None:
-        """A new graph keyframe: its segment, local BA, and (relocalization) its descriptor and info."""
-        self.segments.find(kf.segment)
-        if self.ba_hook is not None:
-            self.ba_hook.add_keyframe(kf)
-        if self.cfg.relocalize:
-            self.reloc.register(kf)
-            self.keyframes.remember(kf)
-
-    def _begin(self, kf: Keyframe, pose: np.ndarray) -> None:
-        """``kf`` starts a segment at ``pose``."""
-        self.builder.anchor(kf, pose)
-        self.stats["segments"] += 1
-        self._register(kf)
-        self.keyframes.make_current(kf)
-        self.builder.loops(kf)
-
     # ----- segments, relocalization, loss, initialisation --------------------------------------------
     def _start_segment(self, frame: Frame, feats: Any) -> FrameResult:
         """First keyframe of a segment (depth runs): anchored at the last known pose."""
@@ -280,10 +270,11 @@ class Frontend:
             return FrameResult(frame.index, frame.timestamp, "lost",
                                reason=f"no usable depth to start a segment ({why})")
         kf = self.keyframes.new(frame, feats, self.segments.current)
-        self._begin(kf, self._last_pose)
+        self.builder.begin(kf, self._last_pose)
         self._records.append(frame.index, frame.timestamp, kf.id, np.eye(4), frame.gt_pose)
         self.stats["tracked"] += 1
         event = KeyframeEvent(kf.id, frame, self.graph.pose(kf.id), descriptor=kf.descriptor, depth=kf.depth)
+        self.motion.remember(frame, event.pose)
         return FrameResult(frame.index, frame.timestamp, "keyframe", event.pose, kf.id, keyframes=[event])
 
     def _resume(self, frame: Frame, feats: Any, kf: Keyframe, rel: Relative) -> FrameResult:
@@ -297,12 +288,11 @@ class Frontend:
         event = self._add_keyframe(frame, feats, kf, rel) if (self.mono or frame.depth is not None) else None
         self.stats["tracked"] += 1
         if event is not None:
+            self.motion.remember(frame, event.pose)
             return FrameResult(frame.index, frame.timestamp, "keyframe", event.pose, event.kf_id, rel.matches,
                                rel.inliers, reason=reason, keyframes=[event])
         self.keyframes.make_current(kf)  # the old keyframe is the tracking reference again
-        pose = self._last_pose = self.graph.pose(kf.id) @ rel.T_kc
-        self._records.append(frame.index, frame.timestamp, kf.id, rel.T_kc, frame.gt_pose)
-        return FrameResult(frame.index, frame.timestamp, "tracked", pose, kf.id, rel.matches, rel.inliers, reason=reason)
+        return self._tracked(frame, kf, rel, reason)
 
     def _lose(self, frame: Frame, feats: Any, reason: str) -> FrameResult:
         self._lost += 1
@@ -331,7 +321,7 @@ class Frontend:
         kf0 = self.keyframes.new(ref, ready.ref_feats, self.segments.current)
         kf0.sparse = SparseDepth(ready.points_uv, ready.points_depth)
         kf0.median_depth = float(np.median(ready.points_depth))
-        self._begin(kf0, self._last_pose)
+        self.builder.begin(kf0, self._last_pose)
         self._records.append(ref.index, ref.timestamp, kf0.id, np.eye(4), ref.gt_pose)
         events = [KeyframeEvent(kf0.id, ref, self.graph.pose(kf0.id), ready.points_uv.astype(np.float64),
                                 ready.points_depth, kf0.descriptor, kf0.depth)]

@@ -75,6 +75,23 @@ class GraphBuilder:
                 self.graph.add_weak_link(prev, kf.id, invert_pose(self.graph.pose(prev)) @ pose)
             self.graph.update()
 
+    def register(self, kf: Keyframe) -> None:
+        """A new graph keyframe: its segment, local BA, and (relocalization) its descriptor and info."""
+        self.segments.find(kf.segment)
+        if self.ba is not None:
+            self.ba.add_keyframe(kf)
+        if self.cfg.relocalize:
+            self.reloc.register(kf)
+            self.memory.remember(kf)
+
+    def begin(self, kf: Keyframe, pose: np.ndarray) -> None:
+        """``kf`` starts a segment at ``pose``: anchored, registered, current, and tried for loops."""
+        self.anchor(kf, pose)
+        self.stats["segments"] += 1
+        self.register(kf)
+        self.memory.make_current(kf)
+        self.loops(kf)
+
     def revisit(self, kf: Keyframe, rel: Relative, old: Keyframe, r: Relative) -> None:
         """A loop factor ``kf`` -> ``old`` for a frame tracked by both (``rel``, ``r``), unless already joined."""
         if pair(kf.id, old.id) in self.edges:

@@ -10,7 +10,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from dm_vo.geometry.scale import SparseDepth, depth_at
+from dm_vo.geometry.rolling_shutter import is_rolling, row_offsets, to_frame_time
+from dm_vo.geometry.scale import SparseDepth, backproject, depth_at
 from dm_vo.tracking.config import FrontendConfig
 from dm_vo.tracking.keyframe_store import KeyframeStore
 from dm_vo.types import Frame, Intrinsics
@@ -52,6 +53,16 @@ def structure_depth(kf: Keyframe, kpts0: np.ndarray, cfg: FrontendConfig) -> np.
     if kf.sparse is not None:
         return kf.sparse.lookup(kpts0, cfg.assoc_radius_px)
     return np.zeros(len(kpts0))
+
+
+def keyframe_points(kf: Keyframe, kpts0: np.ndarray, x0: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """3-D points [N,3] in ``kf``'s camera at its timestamp from its keypoints [N,2], their normalised coordinates
+    and depth [N] (rolling-shutter rows moved to the timestamp when the keyframe's velocity is known)."""
+    X = backproject(x0, z)
+    intr = kf.frame.intrinsics
+    if is_rolling(intr, kf.frame.velocity):
+        X = to_frame_time(X, row_offsets(kpts0, intr), kf.frame.velocity)
+    return X
 
 
 class KeyframeMemory:

@@ -12,6 +12,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from dm_vo.geometry.pnp import PnPConfig
+from dm_vo.geometry.rolling_shutter import is_rolling
 from dm_vo.geometry.scale import SparseDepth, backproject
 from dm_vo.geometry.two_view import normalize_points
 from dm_vo.graph import PoseGraph, sigmas_from_inliers
@@ -101,10 +102,10 @@ class LocalBAHook:
     def track(self, kf: Keyframe, frame: Frame, rel: Relative, pnp: PnPConfig | None = None) -> Relative:
         """A tracking frame's pose against the latest window's landmarks that ``kf`` observes (its other matches
         keep the keyframe's own structure, ``track_with_structure``); ``rel`` itself when ``kf`` was not in the
-        window, too few matches have a landmark, or the solve fails."""
+        window, the frame was rolling-shutter rectified, too few matches have a landmark, or the solve fails."""
         lm = self.local_map
-        if lm is None or kf.id not in lm:
-            return rel
+        if lm is None or kf.id not in lm or is_rolling(frame.intrinsics, frame.velocity):
+            return rel  # (the window's landmarks are not rectified: a rolling-shutter frame keeps its own pose)
         with self.timings.timed("geometry"):
             m = rel.matches
             X = lm.points(kf.id, m.kpts0)

@@ -9,8 +9,10 @@ from typing import Any
 
 import numpy as np
 
-from dm_vo.geometry.pnp import PnPConfig, solve_pnp
-from dm_vo.geometry.scale import backproject, scale_from_known_depth
+from dm_vo.geometry import rolling_shutter
+from dm_vo.geometry.pnp import PnPConfig, PnPResult, solve_pnp
+from dm_vo.geometry.rolling_shutter import is_rolling
+from dm_vo.geometry.scale import scale_from_known_depth
 from dm_vo.geometry.transforms import invert_pose, make_pose
 from dm_vo.geometry.triangulate import triangulate
 from dm_vo.geometry.two_view import (
@@ -22,7 +24,7 @@ from dm_vo.geometry.two_view import (
 )
 from dm_vo.matchers.base import Matcher, Matches
 from dm_vo.tracking.config import FrontendConfig
-from dm_vo.tracking.keyframes import Keyframe, structure_depth
+from dm_vo.tracking.keyframes import Keyframe, keyframe_points, structure_depth
 from dm_vo.tracking.timing import Timings
 from dm_vo.types import Frame, Intrinsics
 
@@ -77,6 +79,11 @@ class RelativePose:
                                     select_model=not fast)
         if not tv.ok or tv.num_inliers < self.cfg.min_track_inliers:
             return self._pnp_only(kf, frame, m, tv)
+        if kf.depth is not None and is_rolling(intr1, frame.velocity):
+            # The essential matrix saw unrectified pixels: PnP on every match with depth, rectified, decides.
+            rel = self._pnp_only(kf, frame, m, tv)
+            if rel is not None:
+                return rel
         k0, k1 = m.kpts0[tv.inliers], m.kpts1[tv.inliers]
         z = structure_depth(kf, k0, self.cfg)
         known = z > 0
@@ -87,8 +94,8 @@ class RelativePose:
             # triangulated points give the scale (propagated from the previous keyframe pair).
             return Relative(invert_pose(make_pose(tv.R, tv.t * s)), tv.num_inliers, tv.rms_px, tv, m, tv.inliers, "ratio")
         if known.sum() >= self.pnp_cfg.min_inliers:
-            X3 = backproject(x0[known], z[known])
-            pnp = solve_pnp(X3, k1[known], intr1, self.pnp_cfg, tv.R, tv.t * s)
+            X3 = keyframe_points(kf, k0[known], x0[known], z[known])
+            pnp = self._solve(X3, k1[known], frame, self.pnp_cfg, tv.R, tv.t * s)
             if pnp.ok and pnp.num_inliers >= self.cfg.min_track_inliers:
                 inl = np.zeros(len(m), bool)
                 idx = np.flatnonzero(tv.inliers)[known]
@@ -105,6 +112,16 @@ class RelativePose:
         if s > 0:
             return Relative(invert_pose(make_pose(tv.R, tv.t * s)), tv.num_inliers, tv.rms_px, tv, m, tv.inliers, "ratio")
         return None
+
+    @staticmethod
+    def _solve(X3: np.ndarray, kpts1: np.ndarray, frame: Frame, cfg: PnPConfig, R0: np.ndarray | None = None,
+               t0: np.ndarray | None = None) -> PnPResult:
+        """PnP of ``frame`` against keyframe points, re-solved on rolling-shutter rectified keypoints when the frame's
+        camera has a rolling shutter and its velocity is known."""
+        pnp = solve_pnp(X3, kpts1, frame.intrinsics, cfg, R0, t0)
+        if pnp.ok and is_rolling(frame.intrinsics, frame.velocity):
+            pnp = rolling_shutter.refine_pnp(pnp, X3, kpts1, frame.intrinsics, frame.velocity, cfg)
+        return pnp
 
     def _scale_seed(self, tv: TwoViewResult, x0: np.ndarray, k1: np.ndarray, intr1: Intrinsics, z: np.ndarray,
                     known: np.ndarray) -> float:
@@ -130,8 +147,8 @@ class RelativePose:
         if known.sum() < max(self.pnp_cfg.min_inliers, self.cfg.min_track_inliers):
             return None
         x0 = normalize_points(m.kpts0[known], kf.frame.intrinsics)
-        X3 = backproject(x0, z[known])
-        pnp = solve_pnp(X3, m.kpts1[known], frame.intrinsics, self.pnp_cfg if tv is not None else self._direct_pnp_cfg)
+        X3 = keyframe_points(kf, m.kpts0[known], x0, z[known])
+        pnp = self._solve(X3, m.kpts1[known], frame, self.pnp_cfg if tv is not None else self._direct_pnp_cfg)
         if not pnp.ok or pnp.num_inliers < self.cfg.min_track_inliers:
             return None
         inl = np.zeros(len(m), bool)
