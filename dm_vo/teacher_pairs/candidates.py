@@ -30,6 +30,17 @@ def _stem_key(stem: str) -> str:
     return m.group(1) if m and m.group(1) else stem
 
 
+def image_sets(root: Path, top: Path) -> list[tuple[str, Path, list[str]]]:
+    """(set name, folder, images relative to ``root``) of each folder under ``top`` that holds images, sorted; a
+    folder named ``images`` takes its parent's name (``mv_llff_fern/images`` is set ``mv_llff_fern``)."""
+    out = []
+    for d in sorted({p.parent for p in top.rglob("*") if _is_image(p)}):
+        imgs = sorted(str(p.relative_to(root)) for p in d.iterdir() if _is_image(p))
+        rel = d.relative_to(root)
+        out.append((str(rel.parent if rel.name == "images" and rel.parent != Path(".") else rel), d, imgs))
+    return out
+
+
 def candidate_pairs(root: Path) -> list[tuple[str, str, str]]:
     """(set name, image0, image1) with paths relative to ``root``, sorted; only ``mv_*`` and ``stereo_*`` sets."""
     out: list[tuple[str, str, str]] = []
@@ -46,11 +57,7 @@ def candidate_pairs(root: Path) -> list[tuple[str, str, str]]:
                 if _is_image(b):
                     out.append((name, str(a.relative_to(root)), str(b.relative_to(root))))
         elif name.startswith("mv_"):
-            dirs = sorted({p.parent for p in top.rglob("*") if _is_image(p)})
-            for d in dirs:
-                imgs = sorted(str(p.relative_to(root)) for p in d.iterdir() if _is_image(p))
-                rel = d.relative_to(root)
-                set_name = str(rel.parent if rel.name == "images" and rel.parent != Path(".") else rel)
+            for set_name, _, imgs in image_sets(root, top):
                 if name == "mv_demo_pairs":
                     groups: dict[str, list[str]] = {}
                     for f in imgs:
