@@ -101,3 +101,13 @@ def test_pnp_on_a_moving_rolling_shutter_camera():
     angle = np.linalg.norm(Rotation.from_matrix(rs.R @ R_true.T).as_rotvec())
     assert np.degrees(angle) < 0.01
     assert rs.num_inliers >= 0.95 * len(X_world)
+
+
+def test_a_wrong_velocity_leaves_the_pnp_pose_alone():
+    """A velocity far from the truth makes the rectified keypoints disagree: the global-shutter pose is kept."""
+    X_world = _points(400, seed=3)
+    uv, _ = _observe(X_world, K, VEL)
+    gs = solve_pnp(X_world, uv, K, PnPConfig())
+    wrong = CameraVelocity(-2.0 * VEL.v, -2.0 * VEL.w)  # backwards and twice as fast
+    assert refine_pnp(gs, X_world, uv, K, wrong, PnPConfig(), min_kept=0.0).num_inliers < 0.5 * gs.num_inliers
+    assert refine_pnp(gs, X_world, uv, K, wrong, PnPConfig()) is gs

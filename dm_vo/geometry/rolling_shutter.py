@@ -66,10 +66,11 @@ def pinhole(intr: Intrinsics) -> Intrinsics:
 
 
 def refine_pnp(pnp: PnPResult, pts3d: np.ndarray, kpts: np.ndarray, intr: Intrinsics, velocity: CameraVelocity,
-               cfg: PnPConfig, iterations: int = 2) -> PnPResult:
+               cfg: PnPConfig, iterations: int = 2, min_kept: float = 0.8) -> PnPResult:
     """A PnP pose (``x_cam = R X + t``) re-solved with the frame's keypoints rectified to its timestamp: each
     keypoint's depth comes from the current pose, the LM refinement runs on the rectified pixels, and the inliers
-    are re-counted on them. Returns ``pnp`` unchanged when the refinement fails."""
+    are re-counted on them. Returns ``pnp`` unchanged when the refinement fails or keeps fewer than
+    ``min_kept`` of its inliers (a wrong velocity makes the rectified keypoints disagree)."""
     pts3d = np.asarray(pts3d, np.float64).reshape(-1, 3)
     cam = pinhole(intr)
     R, t, inl = pnp.R, pnp.t, pnp.inliers
@@ -87,6 +88,6 @@ def refine_pnp(pnp: PnPResult, pts3d: np.ndarray, kpts: np.ndarray, intr: Intrin
         R, t = cv2.Rodrigues(rvec)[0], tvec.reshape(3)
         err = reprojection_errors(R, t, pts3d, obs, cam)
         inl = err < cfg.reproj_px
-    if inl.sum() < cfg.min_inliers:
+    if inl.sum() < max(cfg.min_inliers, min_kept * pnp.num_inliers):
         return pnp
     return PnPResult(True, R, t, inl, float(np.sqrt(np.mean(err[inl] ** 2))))
