@@ -30,7 +30,8 @@ def row_offsets(kpts: np.ndarray, intr: Intrinsics) -> np.ndarray:
     return ((y + 0.5) / intr.height - 0.5) * intr.readout_s
 
 
-def velocity_between(T_a: np.ndarray, T_b: np.ndarray, dt: float, T_ref: np.ndarray | None = None) -> CameraVelocity | None:
+def velocity_between(T_a: np.ndarray, T_b: np.ndarray, dt: float,
+                     T_ref: np.ndarray | None = None) -> CameraVelocity | None:
     """Body velocity of a camera that moved from pose ``T_a`` to ``T_b`` (camera-to-world) in ``dt`` seconds,
     expressed in the camera frame ``T_ref`` (default ``T_b``: a backward difference at ``T_b``; the middle pose for
     a central difference); None for a non-positive ``dt``."""

@@ -223,7 +223,8 @@ class Frontend:
         pose = self._last_pose = self.graph.pose(kf.id) @ rel.T_kc
         self._records.append(frame.index, frame.timestamp, kf.id, rel.T_kc, frame.gt_pose)
         self.motion.remember(frame, pose)
-        return FrameResult(frame.index, frame.timestamp, "tracked", pose, kf.id, rel.matches, rel.inliers, reason=reason)
+        return FrameResult(frame.index, frame.timestamp, "tracked", pose, kf.id, rel.matches, rel.inliers,
+                           reason=reason)
 
     def _extract(self, image: np.ndarray) -> Any:
         with self.timings.timed("matcher"):
