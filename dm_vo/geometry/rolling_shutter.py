@@ -16,6 +16,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from dm_vo.geometry.pnp import PnPConfig, PnPResult, reprojection_errors
+from dm_vo.geometry.two_view import normalize_points
 from dm_vo.types import CameraVelocity, Intrinsics
 
 
@@ -53,8 +54,7 @@ def rectify_keypoints(kpts: np.ndarray, depth: np.ndarray, intr: Intrinsics, vel
     """Pixel keypoints [N,2] of a rolling-shutter image, with their depth [N] along the row camera's axis, as a
     global-shutter pinhole camera at the timestamp would see them: pixels of ``pinhole(intr)``."""
     kpts = np.asarray(kpts, np.float64).reshape(-1, 2)
-    dist = None if intr.dist is None else np.asarray(intr.dist, np.float64)
-    x = cv2.undistortPoints(kpts.reshape(-1, 1, 2), intr.K, dist).reshape(-1, 2)
+    x = normalize_points(kpts, intr)
     X = to_frame_time(np.column_stack((x, np.ones(len(x)))) * np.asarray(depth, np.float64)[:, None],
                       row_offsets(kpts, intr), velocity)
     z = np.where(np.abs(X[:, 2]) > 1e-12, X[:, 2], 1e-12)

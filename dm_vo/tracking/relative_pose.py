@@ -9,9 +9,8 @@ from typing import Any
 
 import numpy as np
 
-from dm_vo.geometry import rolling_shutter
 from dm_vo.geometry.pnp import PnPConfig, PnPResult, solve_pnp
-from dm_vo.geometry.rolling_shutter import is_rolling
+from dm_vo.geometry.rolling_shutter import is_rolling, refine_pnp
 from dm_vo.geometry.scale import scale_from_known_depth
 from dm_vo.geometry.transforms import invert_pose, make_pose
 from dm_vo.geometry.triangulate import triangulate
@@ -120,7 +119,7 @@ class RelativePose:
         camera has a rolling shutter and its velocity is known."""
         pnp = solve_pnp(X3, kpts1, frame.intrinsics, cfg, R0, t0)
         if pnp.ok and is_rolling(frame.intrinsics, frame.velocity):
-            pnp = rolling_shutter.refine_pnp(pnp, X3, kpts1, frame.intrinsics, frame.velocity, cfg)
+            pnp = refine_pnp(pnp, X3, kpts1, frame.intrinsics, frame.velocity, cfg)
         return pnp
 
     def _scale_seed(self, tv: TwoViewResult, x0: np.ndarray, k1: np.ndarray, intr1: Intrinsics, z: np.ndarray,
