@@ -96,8 +96,16 @@ def _texture(rng: np.random.Generator, h: int, w: int) -> np.ndarray:
     return np.clip(cv2.GaussianBlur(img, (0, 0), 2.0), 0, 255).astype(np.uint8)
 
 
-def fake_teacher(root: Path, size=(640, 480), n_points=4000, sets=("setA", "setB")) -> tuple[Path, Path]:
-    """(teacher_root, photos_root): one pair per set, B = A warped by H_S (H scaled to the image size)."""
+def _skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def fake_teacher(root: Path, size=(640, 480), n_points=4000, sets=("setA", "setB"),
+                 epipole: np.ndarray | None = None, F_override: np.ndarray | None = None) -> tuple[Path, Path]:
+    """(teacher_root, photos_root): one pair per set, B = A warped by H_S (H scaled to the image size).
+
+    With ``epipole`` each pair also stores ``F = [e]ₓ H_S``, which every x₁ = H_S x₀ satisfies (a plane seen by two
+    cameras whose epipole in B is e); ``F_override`` stores that F instead (a wrong geometry)."""
     rng = np.random.default_rng(5)
     photos, teacher = root / "photos", root / "teacher"
     (teacher / "pairs").mkdir(parents=True)
@@ -115,8 +123,11 @@ def fake_teacher(root: Path, size=(640, 480), n_points=4000, sets=("setA", "setB
         p1 = _h(p0, H)
         ok = (p1[:, 0] > 0) & (p1[:, 1] > 0) & (p1[:, 0] < w - 1) & (p1[:, 1] < h - 1)
         f = f"pairs/{k:05d}.npz"
+        extra = {}
+        if epipole is not None or F_override is not None:
+            extra["F"] = F_override if F_override is not None else _skew(epipole) @ H
         np.savez_compressed(teacher / f, points0=p0[ok].astype(np.float32), points1=p1[ok].astype(np.float32),
-                            size0=np.array(size), size1=np.array(size))
+                            size0=np.array(size), size1=np.array(size), **extra)
         recs.append({"file": f, "set": s, "image0": f"{s}/a.png", "image1": f"{s}/b.png", "size0": list(size),
                      "size1": list(size), "inliers": int(ok.sum())})
     (teacher / "index.json").write_text(json.dumps({"format": FORMAT, "photos_root": str(photos), "pairs": recs}))
@@ -191,7 +202,7 @@ def test_build_data_yields_realmv_and_validation_runs(tmp_path):
     mix, val = build_data(cfg, log=logs.append)
     assert mix.names == ["realmv"]
     assert "realmv" in mix.sources and "realmv" in val
-    assert any("realmv: 1 teacher pairs, 1 held out" in s for s in logs)
+    assert any("realmv: 1 pairs, 1 held out" in s for s in logs)
     batch = mix.batch(0, 0, 1, 2)
     assert batch["image0"].shape == (2, 1, 96, 128) and batch["valid01"].shape == (2, 12 * 16)
     assert batch["valid01"].any()
@@ -200,6 +211,54 @@ def test_build_data_yields_realmv_and_validation_runs(tmp_path):
 
     m = evaluate_batches(model, val["realmv"], contextlib.nullcontext)
     assert m["pairs"] == 2 and 0.0 <= m["coarse_within1"] <= 1.0
+
+
+def test_sampson_px_is_the_distance_to_the_epipolar_line():
+    from matcher.train.realmv_data import sampson_px
+
+    F = _skew(np.array([1.0, 0.0, 0.0]))  # pure x-translation, identity intrinsics: epipolar lines are rows
+    x0 = np.array([[10.0, 20.0], [5.0, 7.0]])
+    x1 = np.array([[40.0, 20.0], [5.0, 10.0]])
+    # rows: y1 - y0 = 0 and 3 px; the Sampson distance splits the offset over both images (3 / √2)
+    assert np.allclose(sampson_px(F, x0, x1), [0.0, 3.0 / np.sqrt(2.0)])
+
+
+def test_epipolar_check_keeps_true_geometry_and_drops_a_wrong_one(tmp_path):
+    """SfM pairs carry F: with the true F the labels stay; with a wrong F the tokens off their lines go."""
+    cfg = TeacherConfig(max_edge=48.0, epipolar_px=2.0)
+    e = np.array([900.0, 300.0, 1.0])
+    plain, photos = fake_teacher(tmp_path / "plain", sets=("setA",), n_points=800)
+    true_f, _ = fake_teacher(tmp_path / "true", sets=("setA",), n_points=800, epipole=e)
+    wrong = _skew(e) @ np.diag([1.0, 1.1, 1.0]) @ H_TRUE  # rows 10 % off: tens of pixels from the lines
+    wrong_f, _ = fake_teacher(tmp_path / "wrong", sets=("setA",), n_points=800, F_override=wrong)
+    fracs = {}
+    for name, root in (("plain", plain), ("true", true_f), ("wrong", wrong_f)):
+        recs, _ = read_teacher_index(root)
+        src = TeacherPairs(recs, tmp_path / name / "photos", HW, seed=1, cfg=cfg, augment=False)
+        samples = [src.sample(k) for k in range(6)]  # both orders of the pair (F and Fᵀ)
+        fracs[name] = np.mean([s["valid01"].float().mean() + s["valid10"].float().mean() for s in samples]) / 2
+    assert fracs["plain"] > 0.3
+    assert fracs["true"] > 0.97 * fracs["plain"]
+    assert fracs["wrong"] < 0.3 * fracs["plain"]
+
+
+def test_build_data_adds_the_sfm_source_with_its_own_labels(tmp_path):
+    from matcher.train.trainer import build_data
+
+    teacher, _ = fake_teacher(tmp_path, size=(320, 240), n_points=300, epipole=np.array([900.0, 300.0, 1.0]))
+    d = {"data": {"size": [128, 96], "batch_size": 2, "photos_root": None, "sfm_root": str(teacher),
+                  "sfm_val_sets": ["setB"], "mix": {"realsfm": 1.0}},
+         "train": {"device": "cpu", "amp": "none", "val_pairs": 2}}
+    p = tmp_path / "cfg.yaml"
+    p.write_text(yaml.safe_dump(d))
+    cfg = load_train_config(p)
+    assert cfg.data.sfm.max_edge > cfg.data.teacher.max_edge and cfg.data.sfm.epipolar_px > 0
+    logs: list[str] = []
+    mix, val = build_data(cfg, log=logs.append)
+    assert mix.names == ["realsfm"] and "realsfm" in val
+    assert any("realsfm: 1 pairs, 1 held out (setB)" in s for s in logs)
+    batch = mix.batch(0, 0, 1, 2)
+    assert batch["valid01"].any() and set(batch["source"]) == {"realsfm"}
 
 
 @pytest.mark.data

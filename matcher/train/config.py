@@ -44,12 +44,17 @@ class DataSection:
     scannet_root: str | None = None
     teacher_root: str | None = None  # apps/build_teacher_pairs.py output (directory with index.json): source realmv
     teacher_val_sets: list = field(default_factory=lambda: ["mv_bundler_et_kermit/kermit"])  # whole sets held out
+    # SfM pairs (``apps/build_teacher_pairs.py --sfm`` output): source realsfm, labelled by ``data.sfm`` — their
+    # correspondences are sparser but hold the pair's true geometry, so triangles may be larger (epipolar-checked)
+    sfm_root: str | None = None
+    sfm_val_sets: list = field(default_factory=lambda: ["mv_bundler_et_kermit/kermit"])
     mix: dict = field(default_factory=lambda: {"homography": 1.0, "rgbd": 1.0, "rgbd_wide": 1.0, "scannet": 1.0,
-                                               "realmv": 1.0})
+                                               "realmv": 1.0, "realsfm": 1.0})
     homography: HomographyConfig = field(default_factory=HomographyConfig)
     rgbd: RGBDConfig = field(default_factory=RGBDConfig)
     rgbd_wide: RGBDConfig = field(default_factory=wide_rgbd_config)
     teacher: TeacherConfig = field(default_factory=TeacherConfig)
+    sfm: TeacherConfig = field(default_factory=lambda: TeacherConfig(max_edge=48.0, epipolar_px=2.0))
 
 
 @dataclass

@@ -41,6 +41,10 @@ class TeacherConfig:
     max_edge: float = 24.0  # longest triangle edge, in both images
     fb_tol: float = 2.0  # forward–backward (A→B→A) consistency
     min_area: float = 0.5  # triangles thinner than this (px²) in either image are degenerate
+    # > 0, for pairs that hold a fundamental matrix ``F``: a warped token centre farther than this from its epipolar
+    # line (Sampson distance, stored-image pixels) is invalid. On for SfM pairs (``data.sfm``), whose F is the true
+    # geometry; off for the XFeat teacher, whose F is its own RANSAC fit
+    epipolar_px: float = 0.0
     photometric: PhotometricConfig = field(default_factory=lambda: PhotometricConfig(strength=0.7))
 
 
@@ -240,6 +244,23 @@ def _crop_points(pts: np.ndarray, crop: tuple[int, int, int, int], out_hw: tuple
     return (pts - np.array([x0, y0]) + 0.5) * s - 0.5
 
 
+def _uncrop_points(pts: np.ndarray, crop: tuple[int, int, int, int], out_hw: tuple[int, int]) -> np.ndarray:
+    """Crop-and-resize pixels → stored-image pixels (the inverse of ``_crop_points``)."""
+    x0, y0, cw, ch = crop
+    s = np.array([out_hw[1] / cw, out_hw[0] / ch])
+    return (pts + 0.5) / s - 0.5 + np.array([x0, y0])
+
+
+def sampson_px(F: np.ndarray, x0: np.ndarray, x1: np.ndarray) -> np.ndarray:
+    """Sampson distance [N] (pixels) of correspondences ``x0`` [N,2] ↔ ``x1`` [N,2] under ``x1ᵀ F x0 = 0``."""
+    a = np.c_[x0, np.ones(len(x0))]
+    b = np.c_[x1, np.ones(len(x1))]
+    Fa, Ftb = a @ F.T, b @ F
+    num = np.sum(b * Fa, 1) ** 2
+    den = Fa[:, 0] ** 2 + Fa[:, 1] ** 2 + Ftb[:, 0] ** 2 + Ftb[:, 1] ** 2
+    return np.sqrt(num / np.maximum(den, 1e-18))
+
+
 def _crop_image(img: np.ndarray, crop: tuple[int, int, int, int], out_hw: tuple[int, int]) -> np.ndarray:
     x0, y0, cw, ch = crop
     sub = img[y0 : y0 + ch, x0 : x0 + cw]
@@ -271,7 +292,7 @@ class TeacherPairs:
         self.augment = augment
         self.name = name
         self._images: dict[tuple[str, tuple[int, int]], np.ndarray] = {}
-        self._points: dict[Path, tuple[np.ndarray, np.ndarray]] = {}
+        self._points: dict[Path, tuple[np.ndarray, np.ndarray, np.ndarray | None]] = {}
 
     def __len__(self) -> int:
         return len(self.records)
@@ -290,26 +311,31 @@ class TeacherPairs:
             self._images[key] = img
         return img
 
-    def points(self, rec: TeacherRecord) -> tuple[np.ndarray, np.ndarray]:
+    def points(self, rec: TeacherRecord) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """(points0 [N,2], points1 [N,2], F [3,3] with x1ᵀ F x0 = 0, or None where the teacher knows no geometry)."""
         pts = self._points.get(rec.file)
         if pts is None:
             try:
                 with np.load(rec.file, allow_pickle=False) as z:
-                    pts = (z["points0"].astype(np.float64), z["points1"].astype(np.float64))
+                    F = z["F"].astype(np.float64) if "F" in z.files else None
+                    pts = (z["points0"].astype(np.float64), z["points1"].astype(np.float64), F)
             except (OSError, KeyError, ValueError) as e:
                 raise MatcherError(f"{rec.file}: cannot read teacher pair ({e}); rebuild the teacher index") from e
             if pts[0].shape != pts[1].shape or pts[0].ndim != 2 or pts[0].shape[1] != 2:
                 raise MatcherError(f"{rec.file}: points0/points1 must both be [N,2]; rebuild the teacher index")
+            if F is not None and F.shape != (3, 3):
+                raise MatcherError(f"{rec.file}: F must be 3x3; rebuild the teacher index")
             self._points[rec.file] = pts
         return pts
 
     def sample(self, index: int) -> dict:
         rng = np.random.default_rng([self.seed, 13, index])
         rec = self.records[int(rng.integers(len(self.records)))]
-        p0, p1 = self.points(rec)
+        p0, p1, F = self.points(rec)
         rel0, rel1, size0, size1 = rec.image0, rec.image1, rec.size0, rec.size1
         if rng.random() < 0.5:
             p0, p1, rel0, rel1, size0, size1 = p1, p0, rel1, rel0, size1, size0
+            F = None if F is None else F.T
         best, best_score = None, -1.0
         for _ in range(max(1, self.cfg.crop_tries)):
             ca = _random_crop(rng, size0, p0, self.hw, self.cfg.crop_fraction)
@@ -322,6 +348,11 @@ class TeacherPairs:
         img1 = _crop_image(self.image(rel1, size1), cb, self.hw)
         q0, q1 = _crop_points(p0, ca, self.hw), _crop_points(p1, cb, self.hw)
         w01, v01, w10, v10 = teacher_warps(q0, q1, self.hw, self.hw, self.cfg)
+        if F is not None and self.cfg.epipolar_px > 0:
+            c = token_centers_np((self.hw[0] // STRIDE, self.hw[1] // STRIDE))
+            tol = self.cfg.epipolar_px
+            v01 &= sampson_px(F, _uncrop_points(c, ca, self.hw), _uncrop_points(w01, cb, self.hw)) <= tol
+            v10 &= sampson_px(F.T, _uncrop_points(c, cb, self.hw), _uncrop_points(w10, ca, self.hw)) <= tol
         if self.augment:
             img0 = photometric(img0, rng, self.cfg.photometric)
             img1 = photometric(img1, rng, self.cfg.photometric)

@@ -27,7 +27,8 @@ from matcher.train import ddp
 from matcher.train.config import TrainConfig, config_to_dict
 from matcher.train.ema import ModelEMA, training_weights
 from matcher.train.homography_data import HomographyPairs, PhotoCache, list_photos, split_photos
-from matcher.train.realmv_data import TeacherPairs, read_teacher_index, resolve_photos_root, split_by_set
+from matcher.train.realmv_data import (TeacherConfig, TeacherPairs, read_teacher_index, resolve_photos_root,
+                                         split_by_set)
 from matcher.train.rgbd_data import RGBDConfig, RGBDPairs, read_pair_index, scan_scenes
 from matcher.train.step import TrainStep, collate
 from matcher.train.validate import evaluate_batches
@@ -142,7 +143,8 @@ class DataMix:
     def __init__(self, sources: dict[str, object], weights: dict[str, float], seed: int) -> None:
         self.names = [n for n in sources if weights.get(n, 0) > 0]
         if not self.names:
-            raise MatcherError("data: no training source configured (photos_root, rgbd_roots, scannet_index or teacher_root)")
+            raise MatcherError("data: no training source configured (photos_root, rgbd_roots, scannet_index, "
+                               "teacher_root or sfm_root)")
         w = np.array([float(weights[n]) for n in self.names])
         self.p = w / w.sum()
         self.sources = sources
@@ -174,6 +176,19 @@ def _add_rgbd_source(sources: dict, val_sources: dict, name: str, roots: list, v
         log(f"{name} val: {len(vrecs)} pairs")
 
 
+def _add_teacher_source(sources: dict, val_sources: dict, name: str, root: str, val_sets: list[str],
+                        tcfg: TeacherConfig, hw: tuple[int, int], photo_roots: list, seed: int, val_seed: int,
+                        log) -> None:
+    """Teacher / SfM pairs of ``root`` as training source ``name``; whole sets in ``val_sets`` validate instead."""
+    recs, idx = read_teacher_index(root)
+    photos = resolve_photos_root(idx, recs, photo_roots)
+    train, val = split_by_set(recs, val_sets)
+    sources[name] = TeacherPairs(train, photos, hw, seed, tcfg, True, name)
+    if val:
+        val_sources[name] = TeacherPairs(val, photos, hw, seed + val_seed, tcfg, False, name)
+    log(f"{name}: {len(train)} pairs, {len(val)} held out ({', '.join(val_sets)})")
+
+
 def build_data(cfg: TrainConfig, log=print) -> tuple[DataMix, dict[str, list[dict]]]:
     """Training mix and fixed validation batches per source."""
     d = cfg.data
@@ -196,14 +211,11 @@ def build_data(cfg: TrainConfig, log=print) -> tuple[DataMix, dict[str, list[dic
         srecs = read_pair_index(_resolve(d.scannet_index), _resolve(d.scannet_root) or ".")
         sources["scannet"] = RGBDPairs(srecs, hw, d.seed, d.rgbd, True, "scannet")
         log(f"scannet: {len(srecs)} indexed pairs")
-    if d.teacher_root:
-        trecs, tidx = read_teacher_index(_resolve(d.teacher_root))
-        troot = resolve_photos_root(tidx, trecs, [_resolve(d.photos_root)])
-        t_train, t_val = split_by_set(trecs, list(d.teacher_val_sets or []))
-        sources["realmv"] = TeacherPairs(t_train, troot, hw, d.seed, d.teacher, True, "realmv")
-        if t_val:
-            val_sources["realmv"] = TeacherPairs(t_val, troot, hw, d.seed + 3000, d.teacher, False, "realmv")
-        log(f"realmv: {len(t_train)} teacher pairs, {len(t_val)} held out ({', '.join(d.teacher_val_sets or [])})")
+    for name, root, val_sets, tcfg, val_seed in (("realmv", d.teacher_root, d.teacher_val_sets, d.teacher, 3000),
+                                                  ("realsfm", d.sfm_root, d.sfm_val_sets, d.sfm, 5000)):
+        if root:
+            _add_teacher_source(sources, val_sources, name, _resolve(root), list(val_sets or []), tcfg, hw,
+                                [_resolve(d.photos_root)], d.seed, val_seed, log)
     mix = DataMix(sources, d.mix, d.seed)
     val: dict[str, list[dict]] = {}
     bs = max(1, min(4, cfg.data.batch_size))
