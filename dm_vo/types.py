@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -26,6 +27,21 @@ class Intrinsics:
     @property
     def K(self) -> np.ndarray:
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    def problem(self) -> str | None:
+        """Why these intrinsics cannot describe a pinhole camera for the image (None: they can): a non-positive or
+        non-finite focal length, a principal point outside the image, an implausible field of view or aspect."""
+        vals = [self.fx, self.fy, self.cx, self.cy]
+        if not all(math.isfinite(v) for v in vals) or self.fx <= 0 or self.fy <= 0:
+            return f"focal lengths must be positive and finite (fx={self.fx:g}, fy={self.fy:g})"
+        if not (-0.5 <= self.cx <= self.width and -0.5 <= self.cy <= self.height):
+            return (f"principal point ({self.cx:g}, {self.cy:g}) lies outside the {self.width}x{self.height} image; "
+                    "are these intrinsics for another resolution?")
+        fov = math.degrees(2 * math.atan(self.width / (2 * self.fx)))
+        if not (5.0 <= fov <= 175.0) or not (0.2 <= self.fx / self.fy <= 5.0):
+            return (f"fx={self.fx:g}, fy={self.fy:g} give an implausible {fov:.1f} deg field of view for a "
+                    f"{self.width} px wide image; check the units (pixels) and the image size")
+        return None
 
     def scaled(self, width: int, height: int) -> "Intrinsics":
         """Intrinsics of the same camera resized to ``width`` x ``height`` (pixel-centre convention)."""

@@ -12,9 +12,8 @@ from dm_vo.errors import DmVoError
 from dm_vo.geometry.transforms import invert_pose, rotation_angle_deg
 from dm_vo.mapdb import MapReader, MapWriter
 from dm_vo.matchers import create_matcher
-from dm_vo.reloc.localizer import Localizer, LocalizerConfig, check_intrinsics
+from dm_vo.reloc.localizer import Localizer, LocalizerConfig
 from dm_vo.reloc.mapping import build_map
-from dm_vo.types import Intrinsics
 
 
 def _pose_error(T_est, T_gt):
@@ -137,10 +136,6 @@ def test_config_rejects_unknown_keys():
     assert LocalizerConfig.from_mapping({"top_k": 2}).top_k == 2
     with pytest.raises(DmVoError, match="unknown relocalization option"):
         LocalizerConfig.from_mapping({"topk": 2})
-
-
-def test_check_intrinsics_accepts_normal_camera():
-    check_intrinsics(Intrinsics(525.0, 525.0, 320.0, 240.0, 640, 480))
 
 
 # ---------------------------------------------------------------------------------------------------------------

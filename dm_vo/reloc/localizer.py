@@ -163,24 +163,6 @@ def verified_confidence(inliers: int, inlier_ratio: float, min_inliers: int, sec
 # Localizer
 
 
-def check_intrinsics(K: Intrinsics, where: str = "intrinsics") -> None:
-    """Reject intrinsics that cannot describe a pinhole camera for the image (clear error, not a wrong pose)."""
-    vals = [K.fx, K.fy, K.cx, K.cy]
-    if not all(math.isfinite(v) for v in vals) or K.fx <= 0 or K.fy <= 0:
-        raise DmVoError(f"{where}: focal lengths must be positive numbers (got fx={K.fx}, fy={K.fy}); pass --intrinsics fx,fy,cx,cy in pixels")
-    if not (0 <= K.cx <= K.width and 0 <= K.cy <= K.height):
-        raise DmVoError(
-            f"{where}: principal point ({K.cx:g}, {K.cy:g}) lies outside the {K.width}x{K.height} image; "
-            "pass --intrinsics for this image size"
-        )
-    fov = math.degrees(2 * math.atan(K.width / (2 * K.fx)))
-    if not (5.0 <= fov <= 175.0) or not (0.2 <= K.fx / K.fy <= 5.0):
-        raise DmVoError(
-            f"{where}: fx={K.fx:g}, fy={K.fy:g} give an implausible {fov:.1f} deg field of view for a {K.width} px wide "
-            "image; check the units (pixels) and the image size"
-        )
-
-
 class Localizer:
     """Localize query images against a map (``MapReader``): retrieve top-k keyframes, match, lift, PnP."""
 
@@ -231,7 +213,9 @@ class Localizer:
         K = intrinsics if intrinsics is not None else self.default_intrinsics(w, h)
         if (K.width, K.height) != (w, h):
             raise DmVoError(f"query: intrinsics are for {K.width}x{K.height} but the image is {w}x{h}; pass intrinsics for this image")
-        check_intrinsics(K, "query intrinsics")
+        problem = K.problem()
+        if problem:
+            raise DmVoError(f"query intrinsics: {problem}; pass --intrinsics fx,fy,cx,cy in pixels for this image")
         warnings = self._intrinsics_warnings(K) if intrinsics is not None else []
         result = self._localize(image, K)
         result.warnings = warnings + result.warnings

@@ -69,15 +69,10 @@ class CameraSpec:
 
 
 def check_intrinsics(K: Intrinsics, where: str) -> None:
-    """Reject intrinsics that cannot belong to the image (non-positive focal, principal point outside it)."""
-    vals = np.array([K.fx, K.fy, K.cx, K.cy], dtype=float)
-    if not np.all(np.isfinite(vals)) or K.fx <= 0 or K.fy <= 0:
-        raise DmVoError(f"{where}: focal lengths must be positive and finite (fx={K.fx:g}, fy={K.fy:g}); fix the calibration")
-    if not (-0.5 <= K.cx <= K.width - 0.5 and -0.5 <= K.cy <= K.height - 0.5):
-        raise DmVoError(
-            f"{where}: principal point ({K.cx:g}, {K.cy:g}) lies outside the {K.width}x{K.height} image; "
-            "are these intrinsics for another resolution?"
-        )
+    """Reject intrinsics that cannot belong to the image (``Intrinsics.problem``) with a one-line error."""
+    problem = K.problem()
+    if problem:
+        raise DmVoError(f"{where}: {problem}; fix the calibration")
 
 
 def _dist_or_none(values: list[float], origin: str) -> tuple[float, ...] | None:
