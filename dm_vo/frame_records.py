@@ -43,6 +43,17 @@ class FrameRecords:
             row["has_gt"] = True
         self._n_last += 1
 
+    def scale_translations(self, kf_id: int, factor: float) -> int:
+        """Multiply the translation of every frame stored against keyframe ``kf_id`` by ``factor`` (its structure
+        was rescaled: a monocular frame's translation is in units of its keyframe's points). Rows changed."""
+        n = 0
+        for k, chunk in enumerate(self._chunks):
+            used = chunk[: self._n_last] if k == len(self._chunks) - 1 else chunk
+            sel = used["kf_id"] == kf_id
+            used["T_kc"][sel, :, 3] *= factor
+            n += int(sel.sum())
+        return n
+
     def rows(self) -> np.ndarray:
         """All rows in insertion order, as one structured array (a copy)."""
         if not self._chunks:

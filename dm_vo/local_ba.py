@@ -50,7 +50,8 @@ class LocalBAConfig:
 
     enabled: bool = False
     # on in monocular runs even when not enabled, with a matcher whose keypoints persist (sift/orb/xfeat; measured
-    # 2.1 % -> 0.3 % of the path); DeepMatcher only with enabled (TUM fr2 desk 6.4 -> 15.2 mm with it)
+    # 2.1 % -> 0.3 % of the path; DeepMatcher with symmetric_fine false, whose keyframe keypoints are then its token
+    # centres; not with the shipped symmetric refinement; docs/vo.md)
     monocular: bool = True
     window: int = 8  # newest keyframes optimised (older ones that see their landmarks are held fixed)
     cell_px: float = 2.0  # track grid cell (pixels)
@@ -74,6 +75,9 @@ class LocalBAConfig:
     weak_prior_sigma_trans: float = 0.5  # map units
     edge_sigma_scale: float = 0.5  # pose-graph edges from the BA: sigmas_from_inliers(shared landmarks) x this
     mono_edge_sigma_scale: float = 0.2  # ... in monocular runs (their pairwise edges carry the two-view scale drift)
+    # monocular: when a keyframe's sparse structure takes the refined landmarks, the frames already tracked against
+    # it are rescaled by the same depth ratio (their translations were measured in the old structure's units)
+    rescale_frames: bool = True
     # Tracking frames against the window's landmarks (dm_vo.tracking.local_map), when the BA is enabled.
     track_local_map: bool = True
     track_with_structure: bool = True  # matches without a landmark keep the keyframe's own structure point

@@ -32,3 +32,20 @@ def test_empty_and_row_size():
     rec = FrameRecords()
     assert len(rec) == 0 and rec.rows().shape == (0,) and rec.nbytes == 0
     assert RECORD_DTYPE.itemsize == 217  # vs ~650 B for a tuple holding two 4x4 arrays
+
+
+def test_scale_translations_touches_one_keyframes_rows_across_chunks():
+    rng = np.random.default_rng(1)
+    rec = FrameRecords(chunk_rows=3)
+    for i in range(8):
+        R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+        R *= np.sign(np.linalg.det(R))
+        rec.append(i, 0.1 * i, 1 if 2 <= i <= 6 else 0, make_pose(R, rng.normal(size=3)), None)
+    before = rec.rows()
+    assert rec.scale_translations(1, 1.5) == 5
+    after = rec.rows()
+    mine = before["kf_id"] == 1
+    np.testing.assert_allclose(after["T_kc"][mine][:, :, 3], 1.5 * before["T_kc"][mine][:, :, 3])
+    np.testing.assert_array_equal(after["T_kc"][~mine], before["T_kc"][~mine])
+    np.testing.assert_array_equal(after["T_kc"][:, :, :3], before["T_kc"][:, :, :3])  # rotations untouched
+    assert rec.scale_translations(7, 2.0) == 0

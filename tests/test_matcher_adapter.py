@@ -105,3 +105,24 @@ def test_adapter_returns_freed_memory_after_each_matching(ckpt, monkeypatch):
     assert calls == [1]
     monkeypatch.undo()
     assert dm.release_freed_memory() is (platform.libc_ver()[0] == "glibc")
+
+
+def test_keypoints_persist_without_the_symmetric_refinement(tmp_path):
+    """``persistent_keypoints`` (what the monocular local BA's default needs): without the symmetric refinement,
+    image 0's keypoints are its token centres, the same grid in every pair; with it they move per pair."""
+    torch.manual_seed(0)
+    net = DeepMatcher(load_preset("deepmatcher-cpu", dict(
+        stem_dim=8, backbone_widths=[8, 16, 32], coarse_dim=32, fine_dim=16, num_units=1, fine_units=1,
+        fine_head_dim=32, resolution=[96, 64], match_threshold=0.0, confidence_threshold=0.0, symmetric_fine=True)))
+    path = save_checkpoint(tmp_path / "sym.pt", net)
+    rng = np.random.default_rng(4)
+    a, b, c = (rng.integers(0, 256, (64, 96), dtype=np.uint8) for _ in range(3))
+
+    def on_grid(k: np.ndarray) -> bool:  # token centres (stride 8, original scale 1): (8 i + 3.5, 8 j + 3.5)
+        return bool(np.allclose((k - 3.5) / 8.0, np.round((k - 3.5) / 8.0), atol=1e-4))
+
+    sym = create_matcher("deepmatcher", weights=str(path), precision="fp32")
+    assert not sym.persistent_keypoints and not on_grid(sym.match(a, b).kpts0)
+    grid = create_matcher("deepmatcher", weights=str(path), precision="fp32", symmetric_fine=False)
+    assert grid.persistent_keypoints
+    assert on_grid(grid.match(a, b).kpts0) and on_grid(grid.match(a, c).kpts0)

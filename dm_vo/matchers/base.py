@@ -40,8 +40,9 @@ class Matcher(ABC):
     """
 
     name: str = "matcher"
-    # The same image gives the same keypoints in every pair (a detector): tracks across keyframes come for free.
-    # A detector-free matcher (DeepMatcher) places new keypoints per pair.
+    # An image gives the same keypoints in every pair it is image 0 of (a detector: in every pair), so tracks across
+    # keyframes come for free (the frontend matches keyframe -> frame). A detector-free matcher may place new
+    # keypoints per pair.
     persistent_keypoints: bool = True
 
     @abstractmethod

@@ -47,7 +47,6 @@ class DeepMatcherMatcher(Matcher):
     docs/vo.md "Memory with DeepMatcher"). ``input_sizes`` records the network input used for each image size seen."""
 
     name = "deepmatcher"
-    persistent_keypoints = False
 
     def __init__(
         self,
@@ -77,6 +76,12 @@ class DeepMatcherMatcher(Matcher):
         self.trained = self.model.trained
         self.input_sizes: dict[tuple[int, int], tuple[int, int]] = {}  # image (W, H) -> network input (w, h)
         self.release_memory = bool(release_memory)
+
+    @property
+    def persistent_keypoints(self) -> bool:
+        """Without the symmetric refinement (``symmetric_fine: false``) image 0's keypoints are its coarse token
+        centres, the same grid in every pair with that image 0; the symmetric refinement moves them per pair."""
+        return not self.model.config.symmetric_fine
 
     def extract(self, image: np.ndarray) -> Any:
         from matcher import MatcherError

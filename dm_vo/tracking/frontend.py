@@ -256,7 +256,8 @@ class Frontend:
         with self.timings.timed("graph"):
             self.graph.update()
         if self.ba_hook is not None:
-            self.ba_hook.refine(mem.cache.values())
+            for kf_id, ratio in self.ba_hook.refine(mem.cache.values()).items():
+                self._records.scale_translations(kf_id, ratio)
             if uv is not None and new.sparse is not None:
                 uv, zc = new.sparse.uv, new.sparse.z  # the map gets the refined points
         pose = self._last_pose = self.graph.pose(new.id)

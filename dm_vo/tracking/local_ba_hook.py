@@ -46,7 +46,7 @@ class LocalBAHook:
 
     def set_mode(self, mono: bool | None) -> None:
         """The run's mode (None: not known yet): active when enabled, or monocular with ``monocular`` (the config's
-        ``local_ba.monocular``; the frontend turns it off for a detector-free matcher)."""
+        ``local_ba.monocular``; the frontend turns it off for a matcher whose keypoints change per pair)."""
         self.mono = bool(mono)
         self.active = self.ba.cfg.enabled or (self.on_in_mono and self.mono)
         if self.active:
@@ -69,17 +69,20 @@ class LocalBAHook:
             use |= rel.two_view.inliers
         self.ba.add_pair(i, j, rel.matches.kpts0[use], rel.matches.kpts1[use])
 
-    def refine(self, cached: Iterable[Keyframe]) -> None:
+    def refine(self, cached: Iterable[Keyframe]) -> dict[int, float]:
         """Local BA over the newest keyframes; its relative poses of consecutive keyframes become (replace) BA edges
         of the pose graph, so the window's poses, and the tracking frames attached to them, move with it.
-        ``cached``: the keyframes tracking uses, whose sparse structure takes the refined landmarks."""
+        ``cached``: the keyframes tracking uses, whose sparse structure takes the refined landmarks. Returns the
+        depth ratio (refined / old) of each keyframe whose structure was replaced: the frames tracked against it
+        were posed in the old scale."""
+        rescaled: dict[int, float] = {}
         if not self.active:
-            return
+            return rescaled
         ba = self.ba
         with self.timings.timed("local_ba"):
             res = ba.optimize({k: self.graph.pose(k) for k in ba.keyframes() if k in self.graph})
             if res is None:
-                return
+                return rescaled
             scale = ba.cfg.mono_edge_sigma_scale if self.mono else ba.cfg.edge_sigma_scale
             edges = []
             for i, j, T, shared, md in res.edges:
@@ -96,8 +99,11 @@ class LocalBAHook:
                 if kf.depth is None and kf.sparse is not None and kf.id in res.poses:
                     uv, z = res.points_in(kf.id)
                     if len(z) >= self.cfg.min_structure_points:
-                        kf.sparse = merge_sparse(kf.sparse, uv, z, self.cfg.assoc_radius_px)
+                        kf.sparse, ratio = merge_sparse(kf.sparse, uv, z, self.cfg.assoc_radius_px)
                         kf.median_depth = float(np.median(kf.sparse.z))
+                        if ba.cfg.rescale_frames:
+                            rescaled[kf.id] = ratio
+        return rescaled
 
     def track(self, kf: Keyframe, frame: Frame, rel: Relative, pnp: PnPConfig | None = None) -> Relative:
         """A tracking frame's pose against the latest window's landmarks that ``kf`` observes (its other matches
@@ -123,9 +129,10 @@ class LocalBAHook:
         return replace(rel, T_kc=r.T_kc, rms_px=r.rms_px)
 
 
-def merge_sparse(old: SparseDepth, uv: np.ndarray, z: np.ndarray, radius: float) -> SparseDepth:
+def merge_sparse(old: SparseDepth, uv: np.ndarray, z: np.ndarray, radius: float) -> tuple[SparseDepth, float]:
     """Refined points (``uv``, ``z``) replace a keyframe's sparse depth where they exist; its other points are kept,
-    rescaled by the median refined / old depth ratio of the points both have (one scale in the keyframe)."""
+    rescaled by the median refined / old depth ratio of the points both have (one scale in the keyframe).
+    Returns the merged depth and that ratio."""
     old_z = old.lookup(uv, radius)
     both = old_z > 0
     ratio = float(np.median(z[both] / old_z[both])) if both.sum() >= 5 else 1.0
@@ -133,4 +140,4 @@ def merge_sparse(old: SparseDepth, uv: np.ndarray, z: np.ndarray, radius: float)
     if len(old) and len(uv):
         d, _ = cKDTree(uv).query(old.uv, k=1, distance_upper_bound=radius)
         far = ~np.isfinite(d)
-    return SparseDepth(np.vstack((uv, old.uv[far])), np.concatenate((z, ratio * old.z[far])))
+    return SparseDepth(np.vstack((uv, old.uv[far])), np.concatenate((z, ratio * old.z[far]))), ratio

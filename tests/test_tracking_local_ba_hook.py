@@ -1,0 +1,71 @@
+"""dm_vo.tracking.local_ba_hook: sparse keyframe structure replaced by the refined landmarks, and the frames
+tracked against it rescaled with it (monocular)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from dm_vo.geometry.scale import SparseDepth
+from dm_vo.local_ba import LocalBAConfig
+from dm_vo.tracking.local_ba_hook import LocalBAHook, merge_sparse
+
+
+def test_merge_sparse_takes_refined_points_and_rescales_the_rest():
+    rng = np.random.default_rng(0)
+    uv = rng.uniform(0, 300, (40, 2))
+    z = rng.uniform(1.0, 3.0, 40)
+    old = SparseDepth(uv, z)
+    refined_uv = uv[:20] + 0.3  # observations a fraction of a pixel away
+    merged, ratio = merge_sparse(old, refined_uv, 1.25 * z[:20], radius=1.5)
+    assert abs(ratio - 1.25) < 1e-12
+    assert len(merged) == 40  # 20 refined + the 20 not refined
+    np.testing.assert_allclose(merged.lookup(uv[20:], 0.01), 1.25 * z[20:])  # the others follow the same scale
+    np.testing.assert_allclose(merged.lookup(refined_uv, 0.01), 1.25 * z[:20])
+    _, r_none = merge_sparse(old, rng.uniform(1000, 1100, (10, 2)), np.ones(10), radius=1.5)
+    assert r_none == 1.0  # nothing in common: no rescale
+
+
+def _mono_run(rescale: bool) -> tuple[np.ndarray, list[tuple[int, dict[int, float]]]]:
+    """A monocular SIFT run's frame records and, per BA solve, (rows stored before it, the ratios it reported)."""
+    from dm_vo.matchers import create_matcher
+    from dm_vo.synth.generate import generate_sequence
+    from dm_vo.tracking.frontend import Frontend, drive
+
+    frames = [replace(f, depth=None) for f in generate_sequence(30, size=(192, 144), seed=1, speed=1.0,
+                                                                 textures="procedural")]
+    fe = Frontend(create_matcher("sift", contrast_threshold=0.01), local_ba=LocalBAConfig(rescale_frames=rescale))
+    reported: list[tuple[int, dict[int, float]]] = []
+    original = LocalBAHook.refine
+
+    def spy(self, cached):
+        out = original(self, cached)
+        reported.append((len(fe._records), dict(out)))
+        return out
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(LocalBAHook, "refine", spy)
+        drive(fe, frames)
+    assert fe.mono and fe.stats["local_ba_runs"] > 0
+    return fe._records.rows(), reported
+
+
+def test_frames_tracked_against_a_refined_keyframe_take_its_depth_ratio():
+    """``rescale_frames``: a monocular frame's translation is in units of its keyframe's structure, so when the
+    BA rescales that structure the frames already tracked against it are rescaled by the same ratio; nothing else
+    changes (the same run otherwise)."""
+    off, rep_off = _mono_run(False)
+    on, rep_on = _mono_run(True)
+    assert all(not r for _, r in rep_off) and any(r for _, r in rep_on)
+    np.testing.assert_array_equal(on["kf_id"], off["kf_id"])
+    np.testing.assert_allclose(on["T_kc"][:, :, :3], off["T_kc"][:, :, :3])
+    expect = np.ones(len(on))
+    for n_rows, ratios in rep_on:  # a solve rescales the rows stored before it
+        for kf_id, ratio in ratios.items():
+            expect[:n_rows][on["kf_id"][:n_rows] == kf_id] *= ratio
+    assert np.abs(expect - 1.0).max() > 1e-3  # some keyframe's scale did move
+    t_on, t_off = on["T_kc"][:, :, 3], off["T_kc"][:, :, 3]
+    moved = np.linalg.norm(t_off, axis=1) > 1e-9
+    np.testing.assert_allclose(t_on[moved], expect[moved, None] * t_off[moved], rtol=1e-9, atol=1e-12)
