@@ -4,11 +4,12 @@
 # --sfm), 251 training pairs at 0-180 deg of rotation, labelled by piecewise-affine interpolation of the SfM tracks with
 # triangles up to 48 px (the XFeat teacher's 24 px left 17 % of tokens labelled on these sparser tracks; 48 px with
 # the epipolar check under the pair's true F leaves 37 %).
+# Result (session 11): measured, not shipped; v5 stays the default (docs/model_card.md, "Session 11").
 # Peak lr 6e-5 as wide2, 8-step warm-up, cosine to 10 % over 520 steps (about 80 min at the 7-10 s/step fp32 measured
 # on this 2-core AMD EPYC, 1 thread). fp32: bf16 autocast is 12x slower on this AVX2-only CPU (model card).
 # From a fresh clone: the synthetic scenes as in configs/train_cpu_wide2.yaml, the SfM pairs with
 #   OMP_NUM_THREADS=1 python -m apps.build_teacher_pairs --sfm --threads 1 --out work_data/teacher_sfm
-#   python -m apps.cli train --config configs/train_cpu_sfm.yaml --out runs/cpu_sfm --time-budget 82
+#   python -m apps.cli train --config configs/train_cpu_sfm.yaml --out runs/cpu_sfm --time-budget 85
 #   (resume after a stop: the same command with --resume)
 #   python -m matcher.train.export runs/cpu_sfm/last.pt --name deepmatcher-cpu-sfm-c1 --weights-dir /tmp/s11/export
 model:
