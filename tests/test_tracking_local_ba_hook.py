@@ -28,8 +28,9 @@ def test_merge_sparse_takes_refined_points_and_rescales_the_rest():
     assert r_none == 1.0  # nothing in common: no rescale
 
 
-def _mono_run(rescale: bool) -> tuple[np.ndarray, list[tuple[int, dict[int, float]]]]:
-    """A monocular SIFT run's frame records and, per BA solve, (rows stored before it, the ratios it reported)."""
+def _mono_run(rescale: bool) -> tuple[np.ndarray, list[tuple[int, dict[int, float]]], dict]:
+    """A monocular SIFT run's frame records, per BA solve (rows stored before it, the ratios it reported), and the
+    keyframe links (keyframe -> its reference, its pose there as tracked)."""
     from dm_vo.matchers import create_matcher
     from dm_vo.synth.generate import generate_sequence
     from dm_vo.tracking.frontend import Frontend, drive
@@ -49,15 +50,15 @@ def _mono_run(rescale: bool) -> tuple[np.ndarray, list[tuple[int, dict[int, floa
         mp.setattr(LocalBAHook, "refine", spy)
         drive(fe, frames)
     assert fe.mono and fe.stats["local_ba_runs"] > 0
-    return fe._records.rows(), reported
+    return fe._records.rows(), reported, fe._kf_links
 
 
 def test_frames_tracked_against_a_refined_keyframe_take_its_depth_ratio():
     """``rescale_frames``: a monocular frame's translation is in units of its keyframe's structure, so when the
     BA rescales that structure the frames already tracked against it are rescaled by the same ratio; nothing else
     changes (the same run otherwise)."""
-    off, rep_off = _mono_run(False)
-    on, rep_on = _mono_run(True)
+    off, rep_off, links_off = _mono_run(False)
+    on, rep_on, links_on = _mono_run(True)
     assert all(not r for _, r in rep_off) and any(r for _, r in rep_on)
     np.testing.assert_array_equal(on["kf_id"], off["kf_id"])
     np.testing.assert_allclose(on["T_kc"][:, :, :3], off["T_kc"][:, :, :3])
@@ -69,3 +70,8 @@ def test_frames_tracked_against_a_refined_keyframe_take_its_depth_ratio():
     t_on, t_off = on["T_kc"][:, :, 3], off["T_kc"][:, :, 3]
     moved = np.linalg.norm(t_off, axis=1) > 1e-9
     np.testing.assert_allclose(t_on[moved], expect[moved, None] * t_off[moved], rtol=1e-9, atol=1e-12)
+    # a keyframe's pose as tracked in its reference is in the reference's units too: rescaled with its frames
+    for new_id, (ref_id, T_on) in links_on.items():
+        created = int(np.flatnonzero(on["kf_id"] == new_id)[0])  # the keyframe's own row
+        factor = np.prod([r[ref_id] for n, r in rep_on if n > created and ref_id in r])
+        np.testing.assert_allclose(T_on[:3, 3], factor * links_off[new_id][1][:3, 3], rtol=1e-9, atol=1e-12)

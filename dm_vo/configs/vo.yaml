@@ -15,7 +15,9 @@
 #   first frame after skipped/lost ones must pass the same verification to be tracked. reuse_keyframes: a frame
 #   that would become a keyframe first tries the reuse_candidates old keyframes nearest its pose; one that tracks
 #   it (same verification, inside the keyframe policy) becomes the current keyframe again, joined to the last by
-#   a loop factor, so a revisited path adds no keyframes (needs relocalize).
+#   a loop factor, so a revisited path adds no keyframes (needs relocalize). spread_corrections (monocular | all |
+#   off): the frames between two keyframes take the share of the later keyframe's final correction (local BA,
+#   pose graph) their time gives them, so the trajectory does not step at keyframes (docs/vo.md).
 # two_view: essential matrix (method prosac|magsac|ransac on confidence-sorted matches, threshold in pixels,
 #   confidence-weighted refinement, rotation/planar degeneracy thresholds).
 # pnp: PnP RANSAC + LM against the keyframe's depth or triangulated points.
@@ -51,6 +53,7 @@ frontend:
   mono_min_tri_angle_deg: 0.7
   mono_ratio_parallax_deg: 180.0
   assoc_radius_px: 1.5
+  spread_corrections: monocular
   min_structure_points: 20
   refine_tracking: false
   scale_seed_points: 300

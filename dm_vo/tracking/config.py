@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar
 
-from dm_vo.config_merge import FRACTION, NON_NEGATIVE, POSITIVE, at_least, between
+from dm_vo.config_merge import FRACTION, NON_NEGATIVE, POSITIVE, at_least, between, one_of
 
 
 @dataclass
@@ -32,6 +32,9 @@ class FrontendConfig:
     mono_min_tri_angle_deg: float = 0.7
     mono_ratio_parallax_deg: float = 180.0  # above: E direction + depth-ratio scale instead of PnP (180: PnP first)
     assoc_radius_px: float = 1.5  # sparse depth lookup radius (detector-free matchers move keypoints)
+    # frames between two keyframes take the share of the later keyframe's correction their time gives them
+    # (dm_vo.tracking.corrections): monocular (their drift is what the correction removes), all, or off
+    spread_corrections: str = "monocular"
     min_structure_points: int = 20  # a monocular keyframe needs this many 3-D points
     refine_tracking: bool = False  # weighted E refinement on every tracked frame too (not only keyframe edges)
     scale_seed_points: int = 300  # at most this many matches triangulated for the PnP seed's depth ratio
@@ -59,7 +62,7 @@ class FrontendConfig:
         "min_structure_points": NON_NEGATIVE, "scale_seed_points": at_least(1), "direct_pnp_reproj_px": POSITIVE,
         "reloc_candidates": at_least(1), "reloc_min_inliers": at_least(1), "reloc_min_inlier_ratio": FRACTION,
         "reloc_min_score": between(-1, 1), "reloc_cache_keyframes": NON_NEGATIVE, "reuse_candidates": at_least(1),
-        "rolling_shutter_ms": NON_NEGATIVE,
+        "rolling_shutter_ms": NON_NEGATIVE, "spread_corrections": one_of("monocular", "all", "off"),
     }
 
     def validate(self) -> str | None:

@@ -36,6 +36,7 @@ from dm_vo.geometry.scale import SparseDepth
 from dm_vo.geometry.two_view import TwoViewConfig
 from dm_vo.graph import GraphConfig, PoseGraph
 from dm_vo.local_ba import LocalBA, LocalBAConfig
+from dm_vo.tracking.corrections import spread_corrections
 from dm_vo.matchers.base import Matcher
 from dm_vo.tracking.config import FrontendConfig
 from dm_vo.tracking.gate import FrameGate
@@ -107,6 +108,7 @@ class Frontend:
         self.mono_init = MonoInitializer(matcher, cfg, self.tv_cfg, self.timings)
         self.motion = MotionModel(cfg.rolling_shutter_ms, self.stats)  # camera velocity for rolling-shutter cameras
         self._records = FrameRecords()  # per tracked frame: index, time, keyframe, T_kc, ground truth
+        self._kf_links: dict[int, tuple[int, np.ndarray]] = {}  # keyframe -> (its reference, pose in it as tracked)
         self._mono: bool | None = None
         self._mode_fixed = False  # mono / RGB-D is decided by the first keyframe
         self._gap = False  # the previous frame was skipped or lost: the camera may have moved anywhere
@@ -245,6 +247,7 @@ class Frontend:
             if not self.mono:
                 self.stats["keyframes_without_depth"] += 1
         with self.timings.timed("graph"):
+            self._kf_links[new.id] = (ref.id, np.array(rel.T_kc, np.float64))
             self.graph.add_pose(new.id, self.graph.pose(ref.id) @ rel.T_kc)
             self.builder.edge(ref.id, new.id, rel, ref.median_depth)
         self._kf_baselines.append(float(np.linalg.norm(rel.T_kc[:3, 3])))
@@ -258,6 +261,9 @@ class Frontend:
         if self.ba_hook is not None:
             for kf_id, ratio in self.ba_hook.refine(mem.cache.values()).items():
                 self._records.scale_translations(kf_id, ratio)
+                for ref_id, T in self._kf_links.values():  # a keyframe tracked against it, in the same units
+                    if ref_id == kf_id:
+                        T[:3, 3] *= ratio
             if uv is not None and new.sparse is not None:
                 uv, zc = new.sparse.uv, new.sparse.z  # the map gets the refined points
         pose = self._last_pose = self.graph.pose(new.id)
@@ -350,7 +356,10 @@ class Frontend:
         """Final batch optimisation; every tracked frame's pose = its keyframe's optimised pose @ T_kc."""
         with self.timings.timed("graph"):
             kf_poses = self.graph.optimize()
-        traj = VOTrajectory.from_records(self._records.rows(), kf_poses, self.keyframes.times)
+        recs = self._records.rows()
+        if self.cfg.spread_corrections == "all" or (self.cfg.spread_corrections == "monocular" and self.mono):
+            recs = spread_corrections(recs, kf_poses, self.keyframes.times, self._kf_links)
+        traj = VOTrajectory.from_records(recs, kf_poses, self.keyframes.times)
         report = FrontendReport(traj, bool(self.mono), dict(self.stats), dict(self.timings), list(self.warnings),
                                 self.first_depth_problem, self.graph, self.local_ba is not None, self._records.nbytes)
         for obs in self.observers:
