@@ -36,9 +36,9 @@ from dm_vo.geometry.scale import SparseDepth
 from dm_vo.geometry.two_view import TwoViewConfig
 from dm_vo.graph import GraphConfig, PoseGraph
 from dm_vo.local_ba import LocalBA, LocalBAConfig
-from dm_vo.tracking.corrections import spread_corrections
 from dm_vo.matchers.base import Matcher
 from dm_vo.tracking.config import FrontendConfig
+from dm_vo.tracking.corrections import spread_corrections
 from dm_vo.tracking.gate import FrameGate
 from dm_vo.tracking.graph_builder import GraphBuilder, LoopDetector
 from dm_vo.tracking.keyframe_policy import needs_keyframe
@@ -260,14 +260,19 @@ class Frontend:
             self.graph.update()
         if self.ba_hook is not None:
             for kf_id, ratio in self.ba_hook.refine(mem.cache.values()).items():
-                self._records.scale_translations(kf_id, ratio)
-                for ref_id, T in self._kf_links.values():  # a keyframe tracked against it, in the same units
-                    if ref_id == kf_id:
-                        T[:3, 3] *= ratio
+                self._rescale(kf_id, ratio)
             if uv is not None and new.sparse is not None:
                 uv, zc = new.sparse.uv, new.sparse.z  # the map gets the refined points
         pose = self._last_pose = self.graph.pose(new.id)
         return KeyframeEvent(new.id, frame, pose, uv, zc, new.descriptor, new.depth)
+
+    def _rescale(self, kf_id: int, ratio: float) -> None:
+        """Keyframe ``kf_id``'s structure was rescaled by ``ratio`` (monocular BA): the frames tracked against it,
+        and the keyframes placed from it as tracked, were measured in its old units."""
+        self._records.scale_translations(kf_id, ratio)
+        for ref_id, T in self._kf_links.values():
+            if ref_id == kf_id:
+                T[:3, 3] *= ratio
 
     # ----- segments, relocalization, loss, initialisation --------------------------------------------
     def _start_segment(self, frame: Frame, feats: Any) -> FrameResult:
