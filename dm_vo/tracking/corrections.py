@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from dm_vo.frame_records import to_pose
 from dm_vo.geometry.transforms import invert_pose
 
 
@@ -28,15 +29,13 @@ def spread_corrections(recs: np.ndarray, kf_poses: dict[int, np.ndarray], kf_tim
     """``recs`` (``FrameRecords`` rows) with each frame's ``T_kc`` corrected. ``links``: new keyframe id -> (the
     keyframe it was tracked against, its pose in that keyframe as tracked); ``kf_poses`` the final poses."""
     out = recs.copy()
-    T = np.zeros((len(out), 4, 4))
-    T[:, :3, :] = out["T_kc"]
-    T[:, 3, 3] = 1.0
+    T = to_pose(out["T_kc"])
     for new_id, (ref_id, tracked) in links.items():
         if new_id not in kf_poses or ref_id not in kf_poses:
             continue
         t0, t1 = kf_times[ref_id], kf_times[new_id]
         sel = np.flatnonzero((out["kf_id"] == ref_id) & (out["timestamp"] > t0) & (out["timestamp"] < t1))
-        if not len(sel) or t1 <= t0:
+        if not len(sel):
             continue
         C = invert_pose(kf_poses[ref_id]) @ kf_poses[new_id] @ invert_pose(tracked)
         T[sel] = fractional(C, (out["timestamp"][sel] - t0) / (t1 - t0)) @ T[sel]
