@@ -484,20 +484,29 @@ def test_real_ros2_mcap_t265(shared_data):
 
 # ---------------------------------------------------------------- found by fuzzing (tests/test_fuzz_sources_mcap.py)
 def _chunks(path) -> list[tuple[int, int]]:
-    """(offset, length) of the Chunk records of an MCAP file, from its index."""
-    from mcap.reader import SeekingReader
+    """(offset, length) of the Chunk records of an MCAP file, from the record framing (opcode, length) alone, so
+    files written without an index are read too."""
+    import struct
 
-    with open(path, "rb") as f:
-        return [(c.chunk_start_offset, c.chunk_length) for c in SeekingReader(f).get_summary().chunk_indexes]
+    data, pos, out = path.read_bytes(), 8, []
+    while pos + 9 <= len(data):
+        opcode, length = struct.unpack_from("<BQ", data, pos)
+        if opcode == 0x06:
+            out.append((pos, 9 + length))
+        if opcode == 0x02:  # footer
+            break
+        pos += 9 + length
+    return out
 
 
-def _write_small_chunks(path, compression: str, n: int = 8):
+def _write_small_chunks(path, compression: str, n: int = 8, index: bool = True):
     import mcap_protobuf.writer as pw
-    from mcap.writer import CompressionType, Writer
+    from mcap.writer import CompressionType, IndexType, Writer
 
     orig = pw.McapWriter
     comp = {"none": CompressionType.NONE, "zstd": CompressionType.ZSTD}[compression]
-    pw.McapWriter = lambda out, **kw: Writer(out, **{**kw, "chunk_size": 2048, "compression": comp})
+    extra = {} if index else {"index_types": IndexType.NONE}
+    pw.McapWriter = lambda out, **kw: Writer(out, **{**kw, "chunk_size": 2048, "compression": comp, **extra})
     try:
         return write_foxglove(path, n=n)
     finally:
@@ -529,11 +538,17 @@ def test_mcap_in_one_chunk_cut_short_says_truncated(tmp_path):
     assert f"0 message(s) readable in the first 8 of {len(data) // 10:,} bytes" in msg and "no image messages" in msg
 
 
+@pytest.mark.parametrize("index", [True, False], ids=["indexed", "no-index"])
 @pytest.mark.parametrize("compression", ["none", "zstd"])
-def test_damaged_chunk_costs_only_its_own_frames(tmp_path, compression, caplog):
+def test_damaged_chunk_costs_only_its_own_frames(tmp_path, compression, index, caplog):
     # Before: reading stopped at the damaged chunk (every later frame lost); an uncompressed chunk of zeros was
-    # even dropped silently (CRCs were not checked).
-    p = _write_small_chunks(tmp_path / "c.mcap", compression)
+    # even dropped silently (CRCs were not checked). A log without an index stopped there until session 12.
+    p = _write_small_chunks(tmp_path / "c.mcap", compression, index=index)
+    if not index:
+        from mcap.reader import SeekingReader
+
+        with open(p, "rb") as f:
+            assert not SeekingReader(f).get_summary().chunk_indexes  # read front to back
     intact = {f.timestamp for f in open_source(p)}
     _zero_chunk_records(p, len(_chunks(p)) // 2)
     with caplog.at_level(logging.WARNING, logger="dm_vo.sources"):

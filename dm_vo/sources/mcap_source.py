@@ -8,8 +8,9 @@ while it waits for later depth / pose messages. Nothing is loaded beyond that wi
 
 A truncated or corrupt log yields every frame that can be read, then warns and stops (``on_truncated="warn"``,
 the default) or raises ``DmVoError`` (``"error"``); a log with no readable frame always raises, saying it is
-truncated or damaged. A damaged chunk of an indexed MCAP (CRC mismatch, undecompressable) is skipped with a
-warning and reading goes on after it. Names and library errors from the file are escaped into one-line messages.
+truncated or damaged. A damaged chunk (CRC mismatch, undecompressable) is skipped with a warning and reading goes
+on after it, in an indexed MCAP and in one without an index. Names and library errors from the file are escaped
+into one-line messages.
 """
 
 from __future__ import annotations
@@ -584,25 +585,23 @@ class McapBackend:
                 for cid, c in s.channels.items()
             ]
         # No index: one linear pass over the records (chunk by chunk) to find the channels and count them.
-        from mcap.reader import NonSeekingReader
-
         chans: dict[int, LogChannel] = {}
         counts: dict[int, int] = {}
         readable = len(MCAP_MAGIC)  # bytes up to the end of the last record that gave a message
         with open(self.path, "rb") as f:
-            reader = NonSeekingReader(f, validate_crcs=True)
-            it = reader.iter_messages(log_time_order=False)
             try:
-                for schema, channel, _ in it:
+                for schema, channel, _ in _linear_messages(f, None):
+                    if channel is None:  # a damaged chunk, skipped: reading it again reports it
+                        continue
                     if channel.id not in chans:
                         chans[channel.id] = LogChannel(channel.topic, schema.name if schema else "")
                     counts[channel.id] = counts.get(channel.id, 0) + 1
                     readable = f.tell()
-            except Exception as e:  # noqa: BLE001 - truncated: keep what was listed
+            except LogTruncated as e:  # keep what was listed
                 log.debug("%s: listing stopped early (%s)", self.path, e)
                 size = Path(self.path).stat().st_size
                 self.damage = (f"{sum(counts.values())} message(s) readable in the first {readable:,} of {size:,} bytes; "
-                               f"{_why(e)[:120]}")
+                               f"{str(e)[:120]}")
                 return list(chans.values())  # counts unknown for a cut file
         for cid, c in chans.items():
             c.count = counts.get(cid, 0)
@@ -636,22 +635,19 @@ class McapBackend:
             return LogMessage(channel.topic, message.log_time, None, _why(e))
 
     def messages(self, topics: list[str]) -> Iterator[LogMessage]:
-        """Decoded messages on ``topics``; raises LogTruncated where the file stops being readable. Through the
-        index, a damaged chunk is skipped instead: it comes as a LogMessage with an empty topic saying why."""
-        from mcap.reader import NonSeekingReader
-
+        """Decoded messages on ``topics``; raises LogTruncated where the file stops being readable. A damaged chunk
+        (CRC mismatch, undecompressable) is skipped instead, through the index or without one: it comes as a
+        LogMessage with an empty topic saying why."""
         if self._summary is not None:
             yield from self._indexed_messages(topics)
             return
+        last_time = 0
         with open(self.path, "rb") as f:
-            it = NonSeekingReader(f, validate_crcs=True).iter_messages(topics=topics, log_time_order=False)
-            while True:
-                try:
-                    schema, channel, message = next(it)
-                except StopIteration:
-                    return
-                except Exception as e:  # noqa: BLE001 - the reader failing mid-file = truncated / corrupt log
-                    raise LogTruncated(_why(e)) from None
+            for schema, channel, message in _linear_messages(f, set(topics)):
+                if channel is None:
+                    yield LogMessage("", last_time, None, message)
+                    continue
+                last_time = message.log_time
                 yield self._decode(schema, channel, message)
 
     def _indexed_messages(self, topics: list[str]) -> Iterator[LogMessage]:
@@ -693,6 +689,42 @@ class McapBackend:
 
     def first_messages(self, topic: str) -> Iterator[LogMessage]:
         return self.messages([topic])
+
+
+def _linear_messages(f: Any, topics: set[str] | None) -> Iterator[tuple[Any, Any, Any]]:
+    """(schema, channel, message) of the messages on ``topics`` (None: all) in file order, reading the records
+    front to back; a chunk whose CRC or compression is damaged gives ``(None, None, why)`` and reading goes on at
+    the next record (its framing is intact). Raises LogTruncated where the records themselves stop being readable.
+    The chunks are opened here rather than by mcap's NonSeekingReader, which stops at the first damaged one."""
+    from mcap.records import Channel, Chunk, Message, Schema
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    schemas: dict[int, Any] = {}
+    channels: dict[int, Any] = {}
+    records = StreamReader(f, emit_chunks=True).records
+    while True:
+        try:
+            rec = next(records)
+        except StopIteration:
+            return
+        except Exception as e:  # noqa: BLE001 - the records failing mid-file = truncated / corrupt log
+            raise LogTruncated(_why(e)) from None
+        inner = [rec]
+        if isinstance(rec, Chunk):
+            try:
+                inner = breakup_chunk(rec, validate_crc=True)
+            except Exception as e:  # noqa: BLE001 - a chunk that cannot be opened is skipped, not the rest of the log
+                yield None, None, f"damaged chunk ending at byte {f.tell():,} ({_why(e)})"
+                continue
+        for r in inner:
+            if isinstance(r, Schema):
+                schemas[r.id] = r
+            elif isinstance(r, Channel):
+                channels[r.id] = r
+            elif isinstance(r, Message):
+                ch = channels.get(r.channel_id)
+                if ch is not None and (topics is None or ch.topic in topics):
+                    yield schemas.get(ch.schema_id), ch, r
 
 
 class _SeekLog:
