@@ -120,6 +120,36 @@ def test_refinement_passes_and_reverse_direction_are_trained(tmp_path):
     assert loss_r2()[0] < before
 
 
+def test_coarse_only_source_trains_no_fine_stage(tmp_path):
+    overrides = {"fine_passes": 2, "symmetric_fine": True}
+    _, full = tiny_cfg(tmp_path, model={"overrides": overrides})
+    _, coarse = tiny_cfg(tmp_path, model={"overrides": overrides}, coarse_only_sources=["homography"])
+    torch.manual_seed(0)
+    tr_full = Trainer(full, tmp_path / "full")
+    torch.manual_seed(0)
+    tr = Trainer(coarse, tmp_path / "coarse")
+    assert tr.step_mod.coarse_only_sources == {"homography"}
+    batch = build_data(coarse, log=lambda s: None)[0].batch(0, 0, 1, 2)
+    with torch.no_grad():
+        out_full = tr_full.step_mod(batch, torch.Generator().manual_seed(1))
+    tr.model.zero_grad()
+    out = tr.step_mod(batch, torch.Generator().manual_seed(1))
+    assert out["loss_m"].item() == pytest.approx(out_full["loss_m"].item())
+    assert float(out_full["loss_r"]) > 0 and float(out_full["loss_c"]) > 0
+    assert all(out[k].item() == 0 for k in ("loss_r", "loss_c", "loss_r2"))
+    assert out["loss"].item() == pytest.approx(out["loss_m"].item())
+    out["loss"].backward()
+    fine_grads = [p.grad for n, p in tr.model.named_parameters() if n.startswith("fine_head.")]
+    assert all(g is None or not g.any() for g in fine_grads)
+
+
+def test_unknown_coarse_only_source_is_a_clear_error(tmp_path):
+    from matcher.errors import MatcherError
+
+    with pytest.raises(MatcherError, match="coarse_only_sources names unknown sources.*realsmf"):
+        tiny_cfg(tmp_path, coarse_only_sources=["realsmf"])
+
+
 def test_resume_reproduces_next_step_exactly(tmp_path):
     _, cfg = tiny_cfg(tmp_path)
     torch.manual_seed(0)

@@ -83,6 +83,9 @@ class TrainSection:
     fine_percent: float = 0.2
     fine_pad_min: int = 200
     psi: float = 8.0
+    # sources whose pairs train only the coarse matching: their fine offsets and confidences are not supervised,
+    # for labels good to a token but not to a pixel (the SfM pairs' warp is interpolated between sparse tracks)
+    coarse_only_sources: list[str] = field(default_factory=list)
     plot: bool = True
     ema_decay: float = 0.0  # > 0: keep an EMA of the weights (matcher/train/ema.py); validated, kept and exported
 
@@ -104,6 +107,11 @@ def load_train_config(path: str | Path | None, overrides: dict | None = None) ->
         cfg = merge_config(cfg, data, str(path))
     if overrides:
         cfg = merge_config(cfg, overrides, "overrides")
+    known = set(DataSection().mix)
+    unknown = sorted(set(cfg.train.coarse_only_sources) - known)
+    if unknown:
+        raise MatcherError(f"{path or 'overrides'}: train.coarse_only_sources names unknown sources {unknown}; "
+                           f"use names of data.mix ({', '.join(sorted(known))})")
     return cfg
 
 

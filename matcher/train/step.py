@@ -27,7 +27,7 @@ class TrainStep(nn.Module):
 
     def __init__(self, model: nn.Module, loss_cfg: LossConfig | None = None, fine_percent: float = 0.2,
                  fine_pad_min: int = 200, psi: float = 8.0, refine_passes: int = 0,
-                 symmetric_fine: bool = False) -> None:
+                 symmetric_fine: bool = False, coarse_only_sources: frozenset[str] | set[str] = frozenset()) -> None:
         super().__init__()
         self.model = model
         self.loss_cfg = loss_cfg or LossConfig()
@@ -36,6 +36,7 @@ class TrainStep(nn.Module):
         self.psi = psi
         self.refine_passes = refine_passes  # extra FMM passes trained on re-centred windows (DeepMatcher.refine)
         self.symmetric_fine = symmetric_fine  # also train the image-1 -> image-0 direction (w10)
+        self.coarse_only_sources = frozenset(coarse_only_sources)
 
     def forward(self, batch: dict, generator: torch.Generator | None = None) -> dict:
         m = self.model
@@ -50,17 +51,27 @@ class TrainStep(nn.Module):
         b_ids, i_ids, j_ids = b_ids.to(dev), i_ids.to(dev), j_ids.to(dev)
         fine = m.forward_fine(coarse, b_ids, i_ids, j_ids)
         delta, valid, label = fine_gt(batch["w01"], batch["valid01"], b_ids, i_ids, j_ids, hw1_c, self.psi)
+        fine_ok = self._fine_supervised(batch, b_ids)
+        valid, label = valid & fine_ok, label & fine_ok
         losses = total_loss(conf, gt, None, fine["offset"], fine["confidence_logits"], delta, valid, label, self.loss_cfg)
         if self.refine_passes or self.symmetric_fine:
-            self._refinement_losses(losses, coarse, batch, b_ids, i_ids, j_ids, fine["offset"], delta, label)
+            self._refinement_losses(losses, coarse, batch, b_ids, i_ids, j_ids, fine["offset"], delta, label, fine_ok)
         losses["n_gt"] = gt.sum().detach().float() / gt.shape[0]
         losses["n_pred"] = torch.tensor(float(len(pred[0])) / gt.shape[0])
         losses["n_fine"] = torch.tensor(float(len(b_ids)))
         losses["frac_pos"] = label.float().mean().detach() if len(label) else torch.tensor(0.0)
         return losses
 
+    def _fine_supervised(self, batch: dict, b_ids: torch.Tensor) -> torch.Tensor:
+        """Bool ``[S]``: fine sample s comes from a pair whose source supervises the fine stage."""
+        sources = batch.get("source")
+        if not self.coarse_only_sources or sources is None:
+            return torch.ones(len(b_ids), dtype=torch.bool, device=b_ids.device)
+        keep = torch.tensor([s not in self.coarse_only_sources for s in sources], dtype=torch.bool, device=b_ids.device)
+        return keep[b_ids]
+
     def _refinement_losses(self, losses: dict, coarse: dict, batch: dict, b_ids, i_ids, j_ids, offset0, delta0,
-                           label0) -> None:
+                           label0, fine_ok: torch.Tensor) -> None:
         """Add the offset losses of the refinement passes and of the reverse direction (``loss_r2``) in place.
 
         Pass k > 1 sees the image-1 window re-centred on the detached estimate of pass k - 1 and regresses the
@@ -75,6 +86,7 @@ class TrainStep(nn.Module):
             swapped = swap_fine_inputs(coarse)
             back = m.forward_fine(swapped, b_ids, j_ids, i_ids)
             d_b, v_b, l_b = fine_gt(batch["w10"], batch["valid10"], b_ids, j_ids, i_ids, tuple(coarse["hw0_c"]), self.psi)
+            v_b, l_b = v_b & fine_ok, l_b & fine_ok
             terms.append(offset_loss(back["offset"], d_b, l_b & v_b))
             runs.append((swapped, j_ids, i_ids, back["offset"], d_b, l_b & v_b))
         for co, ii, jj, off, delta, lab in runs:

@@ -260,7 +260,8 @@ class Trainer:
         self.model.to(self.device)
         self.frozen = list(cfg.model.freeze or [])  # validated and applied by build_model
         self.step_mod = TrainStep(self.model, cfg.loss, cfg.train.fine_percent, cfg.train.fine_pad_min, cfg.train.psi,
-                                  refine_passes=self.mcfg.fine_passes - 1, symmetric_fine=self.mcfg.symmetric_fine)
+                                  refine_passes=self.mcfg.fine_passes - 1, symmetric_fine=self.mcfg.symmetric_fine,
+                                  coarse_only_sources=set(cfg.train.coarse_only_sources))
         self.wrapped = ddp.wrap(self.step_mod, self.device) if self.world > 1 else self.step_mod
         self.opt = make_optimizer(self.model, cfg)
         self.sched = torch.optim.lr_scheduler.LambdaLR(self.opt, lr_lambda(cfg))
