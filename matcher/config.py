@@ -46,6 +46,9 @@ class MatcherConfig:
     offset_scale: float = 4.0  # kpt1 = token centre + offset_scale * delta (network-input px)
     fine_passes: int = 1  # FMM passes; >1 re-centres the image-1 window on the estimate (ours, not the paper's)
     symmetric_fine: bool = False  # also refine image 1 -> 0 and average the two correspondences (ours)
+    # with symmetric_fine: kpt0 stays on its token centre and kpt1 is the symmetric estimate of that centre's match
+    # (the averaged correspondence moved back onto the centre), so an image 0 keeps one keypoint grid in every pair
+    symmetric_anchor: bool = False
     # Inference
     resolution: tuple[int, int] = (640, 480)  # working (W, H), multiples of 8
     # >0: the input keeps the image's aspect ratio, long side scaled down to this (never up), sides rounded to

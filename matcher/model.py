@@ -16,7 +16,7 @@ from matcher.fine import FineHead, crop_windows, sample_windows
 from matcher.ftm import FeatureTransition
 from matcher.fusion import cached, module_key, use_fast_path
 from matcher.geometry import token_centers, token_grid, window_offsets
-from matcher.refine import refine_fast
+from matcher.refine import average_directions, refine_fast
 from matcher.rope import RoPE2D
 from matcher.slimformer import SlimFormerStack
 
@@ -176,7 +176,7 @@ class DeepMatcher(nn.Module):
         (``fine_passes``) re-centres the image-1 window on the current kpt1 and adds the predicted residual. With
         ``symmetric_fine`` the same runs from image 1 to image 0 and the two correspondences are averaged: under a
         locally affine warp the midpoint of two correspondences is one too, and the two estimates' errors partly
-        cancel. Inference-time only; see docs/matcher.md ("Refinement passes") for what it measured.
+        cancel; ``symmetric_anchor`` keeps kpt0 on its token centre (``average_directions``). Inference-time only; see docs/matcher.md ("Refinement passes") for what it measured.
         """
         c = self.config
         if (c.fine_passes > 1 or c.symmetric_fine) and use_fast_path(self):
@@ -187,7 +187,7 @@ class DeepMatcher(nn.Module):
             swapped = swap_fine_inputs(coarse)
             back = self.forward_fine(swapped, b_ids, j_ids, i_ids)
             kpts1_b, kpts0_b = self._fine_passes(swapped, b_ids, j_ids, i_ids, back["offset"])
-            kpts0, kpts1 = (kpts0 + kpts0_b) / 2, (kpts1 + kpts1_b) / 2
+            kpts0, kpts1 = average_directions(kpts0, kpts1, kpts0_b, kpts1_b, c.symmetric_anchor)
         return {"kpts0": kpts0, "kpts1": kpts1, "confidence": fine["confidence"]}
 
     def _fine_passes(self, coarse: dict, b_ids, i_ids, j_ids, offset: torch.Tensor):

@@ -84,8 +84,20 @@ def _refine_chunk(ctx: SimpleNamespace, b, i, j, c0: torch.Tensor, c1: torch.Ten
             kpt0_b = kpt0_b + s * offset[n:]
     conf = torch.sigmoid(logits[:n])
     if sym:
-        return (c0 + kpt0_b) / 2, (kpt1 + c1) / 2, conf
+        return (*average_directions(c0, kpt1, kpt0_b, c1, cfg.symmetric_anchor), conf)
     return c0, kpt1, conf
+
+
+def average_directions(c0: torch.Tensor, kpt1: torch.Tensor, kpt0_b: torch.Tensor, c1: torch.Tensor,
+                       anchor: bool) -> tuple[torch.Tensor, torch.Tensor]:
+    """The symmetric correspondence from the forward (c0 -> kpt1) and the reverse (kpt0_b <- c1) ones, [K,2] each.
+
+    The midpoint ((c0 + kpt0_b) / 2, (kpt1 + c1) / 2); with ``anchor`` the same correspondence moved by
+    (c0 - kpt0_b) / 2 so that kpt0 is the token centre c0 again: under a locally translational warp that is the mean
+    of the two estimates of c0's match, kpt1 and c1 + (c0 - kpt0_b)."""
+    if anchor:
+        return c0, (kpt1 + c1 + c0 - kpt0_b) / 2
+    return (c0 + kpt0_b) / 2, (kpt1 + c1) / 2
 
 
 def _stack_head(ctx: SimpleNamespace, a: torch.Tensor, b: torch.Tensor, a_cache: dict):

@@ -126,3 +126,6 @@ def test_keypoints_persist_without_the_symmetric_refinement(tmp_path):
     grid = create_matcher("deepmatcher", weights=str(path), precision="fp32", symmetric_fine=False)
     assert grid.persistent_keypoints
     assert on_grid(grid.match(a, b).kpts0) and on_grid(grid.match(a, c).kpts0)
+    anchored = create_matcher("deepmatcher", weights=str(path), precision="fp32", symmetric_anchor=True)
+    assert anchored.persistent_keypoints and anchored.model.config.symmetric_fine
+    assert on_grid(anchored.match(a, b).kpts0) and on_grid(anchored.match(a, c).kpts0)

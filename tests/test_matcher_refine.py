@@ -47,21 +47,35 @@ def _reference(m: DeepMatcher, c, b, i, j) -> dict:
             m.fast_inference = True
 
 
-@pytest.mark.parametrize("passes,symmetric", [(2, True), (2, False), (1, True), (3, True)])
-def test_fast_refinement_equals_reference_within_1e3_px(passes, symmetric):
-    m = _net(0, fine_passes=passes, symmetric_fine=symmetric)
+@pytest.mark.parametrize("passes,symmetric,anchor", [(2, True, False), (2, False, False), (1, True, False),
+                                                     (3, True, False), (2, True, True)])
+def test_fast_refinement_equals_reference_within_1e3_px(passes, symmetric, anchor):
+    m = _net(0, fine_passes=passes, symmetric_fine=symmetric, symmetric_anchor=anchor)
     c, b, i, j = _coarse(m)
     ref = _reference(m, c, b, i, j)
     with torch.inference_mode():
         fast = m.refine(c, b, i, j)
         f1 = m.forward_fine(c, b, i, j)
     moved = (ref["kpts1"] - token_centers(c["hw1_c"])[j]).norm(dim=1)
-    assert float(moved.median()) > 0.2  # the fine stage really moves the points (the test can fail)
+    assert float(moved.median()) > (0.05 if anchor else 0.2)  # the fine stage really moves the points
     for key in ("kpts0", "kpts1"):
         assert float((fast[key] - ref[key]).abs().max()) < 1e-3
     assert torch.allclose(fast["confidence"], ref["confidence"], atol=1e-5)
     if passes > 1:
         assert not torch.allclose(ref["kpts1"], token_centers(c["hw1_c"])[j] + 4 * f1["offset"], atol=1e-2)
+
+
+def test_anchored_symmetric_keeps_kpt0_on_the_centre_and_moves_the_midpoint_with_it():
+    plain = _net(0, fine_passes=2, symmetric_fine=True)
+    anchored = _net(0, fine_passes=2, symmetric_fine=True, symmetric_anchor=True)
+    c, b, i, j = _coarse(plain)
+    with torch.inference_mode():
+        p, a = plain.refine(c, b, i, j), anchored.refine(c, b, i, j)
+    centres = token_centers(c["hw0_c"])[i]
+    assert torch.equal(a["kpts0"], centres) and float((p["kpts0"] - centres).norm(dim=1).median()) > 0.1
+    # the same correspondence displacement: kpt1 - kpt0 is kept
+    assert torch.allclose(a["kpts1"] - a["kpts0"], p["kpts1"] - p["kpts0"], atol=1e-4)
+    assert torch.equal(a["confidence"], p["confidence"])
 
 
 def test_results_do_not_depend_on_the_chunk_size():

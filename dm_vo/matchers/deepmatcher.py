@@ -41,8 +41,8 @@ class DeepMatcherMatcher(Matcher):
     random), device ("cpu", "cuda"), precision ("auto", "fp32", "bf16", "fp16"), compile (torch.compile),
     resolution ([W, H] network input box, multiples of 8; None = the input size follows the frames: aspect kept,
     long side at the size the shipped weights were validated at, 640, never upsampled; see ``load_model``),
-    fine_passes and symmetric_fine (the sub-pixel refinement, docs/matcher.md "Refinement passes"; None = the
-    weights' setting), release_memory (after each matching, return the freed heap pages to the system, glibc only:
+    fine_passes, symmetric_fine and symmetric_anchor (the sub-pixel refinement, docs/matcher.md "Refinement passes";
+    None = the weights' setting), release_memory (after each matching, return the freed heap pages to the system, glibc only:
     without it the multi-megabyte transient tensors fragment the heap and RSS grows with every frame; see
     docs/vo.md "Memory with DeepMatcher"). ``input_sizes`` records the network input used for each image size seen."""
 
@@ -58,6 +58,7 @@ class DeepMatcherMatcher(Matcher):
         resolution: tuple[int, int] | list[int] | None = None,
         fine_passes: int | None = None,
         symmetric_fine: bool | None = None,
+        symmetric_anchor: bool | None = None,
         release_memory: bool = True,
     ) -> None:
         from matcher import MatcherError, load_model
@@ -65,7 +66,8 @@ class DeepMatcherMatcher(Matcher):
         if isinstance(weights, str) and weights.lower() == "none":
             weights = None
         overrides = {k: v for k, v in (("resolution", None if resolution is None else list(resolution)),
-                                        ("fine_passes", fine_passes), ("symmetric_fine", symmetric_fine))
+                                        ("fine_passes", fine_passes), ("symmetric_fine", symmetric_fine),
+                                        ("symmetric_anchor", symmetric_anchor))
                      if v is not None} or None
         try:
             self.model = load_model(preset, weights=weights, device=device, precision=precision, compile=compile,
@@ -79,9 +81,11 @@ class DeepMatcherMatcher(Matcher):
 
     @property
     def persistent_keypoints(self) -> bool:
-        """Without the symmetric refinement (``symmetric_fine: false``) image 0's keypoints are its coarse token
-        centres, the same grid in every pair with that image 0; the symmetric refinement moves them per pair."""
-        return not self.model.config.symmetric_fine
+        """Without the symmetric refinement (``symmetric_fine: false``), or with it anchored (``symmetric_anchor``),
+        image 0's keypoints are its coarse token centres, the same grid in every pair with that image 0; the plain
+        symmetric refinement moves them per pair."""
+        c = self.model.config
+        return not c.symmetric_fine or c.symmetric_anchor
 
     def extract(self, image: np.ndarray) -> Any:
         from matcher import MatcherError
