@@ -50,8 +50,8 @@ class LocalBAConfig:
 
     enabled: bool = False
     # on in monocular runs even when not enabled, with a matcher whose keypoints persist (sift/orb/xfeat; measured
-    # 2.1 % -> 0.3 % of the path; DeepMatcher with symmetric_fine false, whose keyframe keypoints are then its token
-    # centres; not with the shipped symmetric refinement; docs/vo.md)
+    # 2.1 % -> 0.3 % of the path; DeepMatcher with symmetric_anchor, the VO adapter's default, or symmetric_fine
+    # false, whose keyframe keypoints are then its token centres; not with the plain symmetric midpoint; docs/vo.md)
     monocular: bool = True
     window: int = 8  # newest keyframes optimised (older ones that see their landmarks are held fixed)
     cell_px: float = 2.0  # track grid cell (pixels)

@@ -218,8 +218,8 @@ def test_monocular_runs_get_local_ba_by_default_rgbd_runs_do_not():
 
 
 def test_monocular_default_is_off_for_a_detector_free_matcher_and_enabled_still_wins():
-    """DeepMatcher's keypoints change per pair (``persistent_keypoints`` False): measured worse with monocular BA,
-    so only ``enabled`` turns it on."""
+    """A matcher whose keypoints change per pair (``persistent_keypoints`` False, DeepMatcher with
+    ``symmetric_anchor: false``) cannot make multi-view tracks, so only ``enabled`` turns the monocular BA on."""
     from dataclasses import replace
 
     from dm_vo.matchers import create_matcher

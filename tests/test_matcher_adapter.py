@@ -49,13 +49,17 @@ def test_adapter_resolution_option_sets_the_network_input(ckpt):
 
 def test_adapter_refinement_options_reach_the_network(ckpt):
     plain = create_matcher("deepmatcher", weights=str(ckpt), precision="fp32")
-    refined = create_matcher("deepmatcher", weights=str(ckpt), precision="fp32", fine_passes=2, symmetric_fine=True)
+    refined = create_matcher("deepmatcher", weights=str(ckpt), precision="fp32", fine_passes=2, symmetric_fine=True,
+                             symmetric_anchor=False)
+    anchored = create_matcher("deepmatcher", weights=str(ckpt), precision="fp32", fine_passes=2, symmetric_fine=True)
     assert (plain.model.net.config.fine_passes, plain.model.net.config.symmetric_fine) == (1, False)
     assert (refined.model.net.config.fine_passes, refined.model.net.config.symmetric_fine) == (2, True)
+    assert anchored.model.net.config.symmetric_anchor and not refined.model.net.config.symmetric_anchor
     rng = np.random.default_rng(3)
     a = rng.integers(0, 256, (64, 96), dtype=np.uint8)
-    r0, r1 = plain.match(a, a), refined.match(a, a)
+    r0, r1, r2 = plain.match(a, a), refined.match(a, a), anchored.match(a, a)
     assert len(r0) == len(r1) and not np.allclose(r0.kpts0, r1.kpts0)  # same matches, image-0 points refined too
+    assert np.array_equal(r0.kpts0, r2.kpts0) and not np.allclose(r0.kpts1, r2.kpts1)  # anchored: image 1 moves
     with pytest.raises(DmVoError, match="fine_passes"):
         create_matcher("deepmatcher", weights=str(ckpt), fine_passes=0)
 
@@ -108,8 +112,9 @@ def test_adapter_returns_freed_memory_after_each_matching(ckpt, monkeypatch):
 
 
 def test_keypoints_persist_without_the_symmetric_refinement(tmp_path):
-    """``persistent_keypoints`` (what the monocular local BA's default needs): without the symmetric refinement,
-    image 0's keypoints are its token centres, the same grid in every pair; with it they move per pair."""
+    """``persistent_keypoints`` (what the monocular local BA's default needs): without the symmetric refinement, or
+    with it anchored (the adapter's default), image 0's keypoints are its token centres, the same grid in every
+    pair; with the plain midpoint they move per pair."""
     torch.manual_seed(0)
     net = DeepMatcher(load_preset("deepmatcher-cpu", dict(
         stem_dim=8, backbone_widths=[8, 16, 32], coarse_dim=32, fine_dim=16, num_units=1, fine_units=1,
@@ -121,11 +126,11 @@ def test_keypoints_persist_without_the_symmetric_refinement(tmp_path):
     def on_grid(k: np.ndarray) -> bool:  # token centres (stride 8, original scale 1): (8 i + 3.5, 8 j + 3.5)
         return bool(np.allclose((k - 3.5) / 8.0, np.round((k - 3.5) / 8.0), atol=1e-4))
 
-    sym = create_matcher("deepmatcher", weights=str(path), precision="fp32")
+    sym = create_matcher("deepmatcher", weights=str(path), precision="fp32", symmetric_anchor=False)
     assert not sym.persistent_keypoints and not on_grid(sym.match(a, b).kpts0)
     grid = create_matcher("deepmatcher", weights=str(path), precision="fp32", symmetric_fine=False)
     assert grid.persistent_keypoints
     assert on_grid(grid.match(a, b).kpts0) and on_grid(grid.match(a, c).kpts0)
-    anchored = create_matcher("deepmatcher", weights=str(path), precision="fp32", symmetric_anchor=True)
+    anchored = create_matcher("deepmatcher", weights=str(path), precision="fp32")  # anchored by default
     assert anchored.persistent_keypoints and anchored.model.config.symmetric_fine
     assert on_grid(anchored.match(a, b).kpts0) and on_grid(anchored.match(a, c).kpts0)

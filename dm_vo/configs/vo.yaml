@@ -137,11 +137,12 @@ loop_closure:
 #   Results enter the pose graph as edges between consecutive keyframes, sigmas from the shared landmarks x
 #   edge_sigma_scale (mono_edge_sigma_scale in monocular runs). min_observations: a keyframe seen by fewer is not
 #   refined. enabled: on in every run; monocular: on in monocular runs (the mode the first keyframe fixes) even when
-#   enabled is false, with a matcher whose keypoints persist across pairs (sift, orb, xfeat; DeepMatcher only with
-#   matcher_options {symmetric_fine: false}, which keeps a keyframe's keypoints on its token centres in every pair;
-#   docs/vo.md "DeepMatcher tracks"). gate_shrink: the gate is divided by this after each solve
-#   (2.5: 15 -> 6 -> 3 px, three solves). rescale_frames: monocular, a keyframe whose sparse structure takes the
-#   refined landmarks rescales the frames already tracked against it by the same depth ratio.
+#   enabled is false, with a matcher whose keypoints persist across pairs (sift, orb, xfeat; DeepMatcher with its
+#   default symmetric_anchor, which keeps a keyframe's keypoints on its token centres in every pair, not with
+#   matcher_options {symmetric_anchor: false}; docs/vo.md "DeepMatcher tracks"). gate_shrink: the gate is divided
+#   by this after each solve (2.5: 15 -> 6 -> 3 px, three solves). rescale_frames: monocular, a keyframe whose
+#   sparse structure takes the refined landmarks rescales the frames already tracked against it by the same depth
+#   ratio.
 #   track_local_map: tracking frames take their pose from the latest window's landmarks seen by their keyframe
 #   (dm_vo.tracking.local_map: PnP RANSAC at track_reproj_px, then a motion-only refinement in GTSAM, track_sigma_px,
 #   Cauchy track_kernel_k, track_max_iters); matches without a landmark keep the keyframe's own structure

@@ -42,9 +42,11 @@ class DeepMatcherMatcher(Matcher):
     resolution ([W, H] network input box, multiples of 8; None = the input size follows the frames: aspect kept,
     long side at the size the shipped weights were validated at, 640, never upsampled; see ``load_model``),
     fine_passes, symmetric_fine and symmetric_anchor (the sub-pixel refinement, docs/matcher.md "Refinement passes";
-    None = the weights' setting), release_memory (after each matching, return the freed heap pages to the system, glibc only:
-    without it the multi-megabyte transient tensors fragment the heap and RSS grows with every frame; see
-    docs/vo.md "Memory with DeepMatcher"). ``input_sizes`` records the network input used for each image size seen."""
+    None = the weights' setting; symmetric_anchor is on by default here: a keyframe's keypoints stay one token grid
+    in every pair, so the VO's multi-view tracks and monocular local BA work, docs/vo.md "DeepMatcher tracks"),
+    release_memory (after each matching, return the freed heap pages to the system, glibc only: without it the
+    multi-megabyte transient tensors fragment the heap and RSS grows with every frame; see docs/vo.md "Memory with
+    DeepMatcher"). ``input_sizes`` records the network input used for each image size seen."""
 
     name = "deepmatcher"
 
@@ -58,7 +60,7 @@ class DeepMatcherMatcher(Matcher):
         resolution: tuple[int, int] | list[int] | None = None,
         fine_passes: int | None = None,
         symmetric_fine: bool | None = None,
-        symmetric_anchor: bool | None = None,
+        symmetric_anchor: bool | None = True,
         release_memory: bool = True,
     ) -> None:
         from matcher import MatcherError, load_model
