@@ -176,7 +176,8 @@ class DeepMatcher(nn.Module):
         (``fine_passes``) re-centres the image-1 window on the current kpt1 and adds the predicted residual. With
         ``symmetric_fine`` the same runs from image 1 to image 0 and the two correspondences are averaged: under a
         locally affine warp the midpoint of two correspondences is one too, and the two estimates' errors partly
-        cancel; ``symmetric_anchor`` keeps kpt0 on its token centre (``average_directions``). Inference-time only; see docs/matcher.md ("Refinement passes") for what it measured.
+        cancel; ``symmetric_anchor`` keeps kpt0 on its token centre (``average_directions``). Inference-time only;
+        see docs/matcher.md ("Refinement passes") for what it measured.
         """
         c = self.config
         if (c.fine_passes > 1 or c.symmetric_fine) and use_fast_path(self):
