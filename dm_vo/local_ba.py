@@ -53,6 +53,10 @@ class LocalBAConfig:
     # 2.1 % -> 0.3 % of the path; DeepMatcher with symmetric_anchor, the VO adapter's default, or symmetric_fine
     # false, whose keyframe keypoints are then its token centres; not with the plain symmetric midpoint; docs/vo.md)
     monocular: bool = True
+    # on in RGB-D runs even when not enabled, with such a matcher (session 13, SIFT with the motion prior: TUM fr1
+    # xyz 6.56 -> 6.30 mm, held-out fr1 xyz 300-539 5.72 -> 4.67, 540-797 5.41 -> 4.39, seed-11 loop 13.2 -> 7.6,
+    # bundled sample 4.28 -> 2.87; synthetic seed 3 3.44 -> 3.65; docs/vo.md)
+    rgbd: bool = True
     window: int = 8  # newest keyframes optimised (older ones that see their landmarks are held fixed)
     cell_px: float = 2.0  # track grid cell (pixels)
     merge_px: float = 1.5  # keypoints of one image closer than this are one observation (detector-free jitter)

@@ -48,6 +48,7 @@ from dm_vo.tracking.config import FrontendConfig
 from dm_vo.tracking.frontend import Frontend
 from dm_vo.tracking.keyframe_store import MapKeyframeStore
 from dm_vo.tracking.results import FrameObserver, FrameResult, FrontendReport, VOTrajectory
+from dm_vo.tracking.smoothing import SmoothingConfig
 from dm_vo.tracking.timing import Timings
 from dm_vo.trajectory_io import Trajectory, write_tum
 from dm_vo.types import Frame
@@ -90,6 +91,7 @@ class VOConfig:
     map: MapConfig = field(default_factory=MapConfig)
     loop_closure: LoopClosureConfig = field(default_factory=LoopClosureConfig)
     local_ba: LocalBAConfig = field(default_factory=LocalBAConfig)  # sliding-window bundle adjustment (dm_vo.local_ba)
+    smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)  # motion prior over the final frames
     max_frames: int = 0  # 0 = all
 
     RANGES: ClassVar[dict] = {"max_frames": NON_NEGATIVE}  # checked by merge_config
@@ -348,7 +350,8 @@ def run_sequence(
             with mapw:
                 store = MapKeyframeStore(mapw, global_descriptor if cfg.map.descriptors else None, io)
                 frontend = Frontend(matcher, cfg.frontend, cfg.two_view, cfg.pnp, cfg.graph, loop_detector, store,
-                                    cfg.local_ba, [untracked, rec and _Recorder(rec, io), bar, *observers])
+                                    cfg.local_ba, [untracked, rec and _Recorder(rec, io), bar, *observers],
+                                    smoothing=cfg.smoothing)
                 n = 0
                 for frame in _frames(source, cfg.max_frames, where, size_guard, io):
                     n += 1
@@ -392,6 +395,9 @@ def _write_results(tmp: Path, where: str, report: FrontendReport, rec: RerunLogg
     write_tum(tmp / "trajectory.tum", Trajectory(traj.timestamps, traj.poses))
     write_tum(tmp / "keyframes.tum", Trajectory(traj.kf_timestamps, traj.kf_poses))
     ate, gt_vo = _evaluate(traj, report.mono, warnings)
+    if ate is not None and traj.unsmoothed_poses is not None:  # the same frames before the motion prior
+        before = _ate(dataclasses.replace(traj, poses=traj.unsmoothed_poses), report.mono)
+        ate["rmse_unsmoothed"] = before["rmse"] if before is not None else None
     if rec is not None:
         rec.log_final(traj.poses[:, :3, 3], traj.kf_poses[:, :3, 3], gt_vo)
     # The VO frame is the first camera's (OpenCV: y down), so the top view is x-z.
@@ -434,6 +440,7 @@ def _summary(report: FrontendReport, n: int, elapsed: float, io: Timings, matche
         "ate": ate,
         "graph": {"nodes": len(traj.kf_ids), "robust": cfg.graph.robust, "loop_kernel": cfg.graph.loop_robust,
                   "rejected_loops": int(getattr(report.graph, "rejected_loops", 0))},
+        "smoothing": {"enabled": traj.unsmoothed_poses is not None},  # motion prior (dm_vo.tracking.smoothing)
         "local_ba": {"enabled": report.local_ba, "runs": s.get("local_ba_runs", 0),
                      "local_map_tracked": s.get("local_map_tracked", 0)},  # frames posed from the window's landmarks
         # readout of the camera's rolling shutter (0: global shutter) and the frames rectified with their velocity

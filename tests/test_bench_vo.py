@@ -31,7 +31,8 @@ def test_bench_runs_what_dm_vo_run_runs(tmp_path, capsys):
     # The VO SIFT default (contrast 0.01), read back from the matcher the run used.
     assert r["matcher"] == "sift" and r["sift_contrast_threshold"] == pytest.approx(0.01)
     parts = r["breakdown"]
-    assert set(parts) == {"decode", "matcher", "geometry", "graph", "rerun", "map", "other"}
+    # local_ba: the RGB-D local BA is on by default (local_ba.rgbd)
+    assert set(parts) == {"decode", "matcher", "geometry", "graph", "local_ba", "rerun", "map", "other"}
     assert sum(p["percent"] for p in parts.values()) == pytest.approx(100.0, abs=0.5)
     assert parts["map"]["ms_per_frame"] > 0 and parts["rerun"]["ms_per_frame"] == 0
     assert r["non_matcher_percent"] == pytest.approx(100 - parts["matcher"]["percent"], abs=0.01)

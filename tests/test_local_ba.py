@@ -188,7 +188,7 @@ def test_frontend_with_local_ba_lowers_the_ate_of_a_synthetic_sequence():
     frames = generate_sequence(40, size=(192, 144), seed=3, speed=1.0, textures="procedural")
     out = {}
     for on in (False, True):
-        fe = Frontend(create_matcher("sift", contrast_threshold=0.01), local_ba=LocalBAConfig(enabled=on))
+        fe = Frontend(create_matcher("sift", contrast_threshold=0.01), local_ba=LocalBAConfig(enabled=on, rgbd=False))
         tr = drive(fe, frames)
         assert len(tr.poses) == len(frames)
         ref = Trajectory(tr.timestamps, np.stack(tr.gt_poses))
@@ -199,9 +199,9 @@ def test_frontend_with_local_ba_lowers_the_ate_of_a_synthetic_sequence():
     assert out[True] < 0.8 * out[False]  # measured: 7.0 mm -> 5.0 mm
 
 
-def test_monocular_runs_get_local_ba_by_default_rgbd_runs_do_not():
-    """``local_ba.monocular`` (default true): a monocular run solves windows with ``enabled`` false; the same frames
-    with depth do not (the mode is known at the first keyframe)."""
+def test_monocular_and_rgbd_runs_get_local_ba_by_default():
+    """``local_ba.monocular`` / ``local_ba.rgbd`` (default true): both modes solve windows with ``enabled`` false;
+    ``rgbd: false`` leaves the RGB-D run without (the mode is known at the first frame)."""
     from dataclasses import replace
 
     from dm_vo.matchers import create_matcher
@@ -210,11 +210,13 @@ def test_monocular_runs_get_local_ba_by_default_rgbd_runs_do_not():
 
     frames = generate_sequence(30, size=(192, 144), seed=1, speed=1.0, textures="procedural")
     for mono in (True, False):
-        fe = Frontend(create_matcher("sift", contrast_threshold=0.01), local_ba=LocalBAConfig())
-        tr = drive(fe, [replace(f, depth=None) for f in frames] if mono else frames)
-        assert len(tr.poses) > 20 and fe.mono == mono
-        assert (fe.stats["local_ba_runs"] > 0) == mono and (fe.local_ba is not None) == mono
-        assert ("local_ba" in fe.timings) == mono
+        for rgbd in (True, False):
+            fe = Frontend(create_matcher("sift", contrast_threshold=0.01), local_ba=LocalBAConfig(rgbd=rgbd))
+            tr = drive(fe, [replace(f, depth=None) for f in frames] if mono else frames)
+            on = mono or rgbd
+            assert len(tr.poses) > 20 and fe.mono == mono
+            assert (fe.stats["local_ba_runs"] > 0) == on and (fe.local_ba is not None) == on
+            assert ("local_ba" in fe.timings) == on
 
 
 def test_monocular_default_is_off_for_a_detector_free_matcher_and_enabled_still_wins():

@@ -57,13 +57,14 @@ def test_a_monocular_run_spreads_only_between_keyframes():
     from dm_vo.synth.generate import generate_sequence
     from dm_vo.tracking.config import FrontendConfig
     from dm_vo.tracking.frontend import Frontend, drive
+    from dm_vo.tracking.smoothing import SmoothingConfig
 
     frames = [replace(f, depth=None) for f in generate_sequence(30, size=(192, 144), seed=1, speed=1.0,
                                                                  textures="procedural")]
     out = {}
     for mode in ("off", "monocular"):
         fe = Frontend(create_matcher("sift", contrast_threshold=0.01), FrontendConfig(spread_corrections=mode),
-                      local_ba=LocalBAConfig())
+                      local_ba=LocalBAConfig(), smoothing=SmoothingConfig(enabled=False))
         out[mode] = drive(fe, frames)
     a, b = out["off"], out["monocular"]
     np.testing.assert_allclose(a.kf_poses, b.kf_poses, atol=1e-9)

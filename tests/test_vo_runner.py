@@ -128,7 +128,10 @@ def _ate_on_off(frames, tmp_path) -> tuple[dict, dict]:
     out = {}
     for on in (False, True):
         # Relocalization off: its retrieval reconnection of a re-initialised segment would hide the loop detector's effect.
-        cfg = {"loop_closure": {"enabled": on}, "rerun": {"enabled": False}, "frontend": {"relocalize": False}}
+        # RGB-D local BA off: its edges, tighter than this 160x120 run's drift, fail every detector loop's consistency
+        # check here (95.6 mm with or without them; 57.2 mm with the loops and no BA; docs/vo.md).
+        cfg = {"loop_closure": {"enabled": on}, "rerun": {"enabled": False}, "frontend": {"relocalize": False},
+               "local_ba": {"rgbd": False}}
         out[on] = run_sequence(frames, tmp_path / f"lc_{on}", config=cfg, progress=False)
     return out[False], out[True]
 

@@ -136,10 +136,11 @@ loop_closure:
 #   first). Monocular with a single fixed pose: its distance to the next keyframe is held (scale_sigma, relative).
 #   Results enter the pose graph as edges between consecutive keyframes, sigmas from the shared landmarks x
 #   edge_sigma_scale (mono_edge_sigma_scale in monocular runs). min_observations: a keyframe seen by fewer is not
-#   refined. enabled: on in every run; monocular: on in monocular runs (the mode the first keyframe fixes) even when
-#   enabled is false, with a matcher whose keypoints persist across pairs (sift, orb, xfeat; DeepMatcher with its
-#   default symmetric_anchor, which keeps a keyframe's keypoints on its token centres in every pair, not with
-#   matcher_options {symmetric_anchor: false}; docs/vo.md "DeepMatcher tracks"). gate_shrink: the gate is divided
+#   refined. enabled: on in every run; monocular / rgbd: on in monocular / RGB-D runs (the mode the first frame fixes)
+#   even when enabled is false, with a matcher whose keypoints persist across pairs (sift, orb, xfeat; DeepMatcher
+#   with its default symmetric_anchor, which keeps a keyframe's keypoints on its token centres in every pair, not
+#   with matcher_options {symmetric_anchor: false}; docs/vo.md "DeepMatcher tracks"). Both default to true: off
+#   entirely is {enabled: false, monocular: false, rgbd: false}. gate_shrink: the gate is divided
 #   by this after each solve (2.5: 15 -> 6 -> 3 px, three solves). rescale_frames: monocular, a keyframe whose
 #   sparse structure takes the refined landmarks rescales the frames already tracked against it by the same depth
 #   ratio.
@@ -150,6 +151,7 @@ loop_closure:
 local_ba:
   enabled: false
   monocular: true
+  rgbd: true
   window: 8
   cell_px: 2.0
   merge_px: 1.5
@@ -181,6 +183,26 @@ local_ba:
   track_sigma_px: 1.0
   track_kernel_k: 1.0
   track_max_iters: 10
+# smoothing: at the end of a run every tracked frame's pose becomes a robust (Huber huber_k) measurement of a
+#   GTSAM NavState (position_sigma, rotation_sigma_deg) and consecutive frames are joined by
+#   ConstantVelocityFactor under a white-noise-acceleration model (accel_sigma; the attitude's random walk
+#   rotation_rate_sigma_deg is loose, so rotations stay as measured), with a Huber kernel motion_kernel_k on the
+#   motion factors so a real jolt is kept (0: Gaussian). Lengths are in scene depths (the keyframes' median
+#   depth), so monocular maps of any scale are smoothed alike. Chains break at a new segment and at gaps above
+#   max_gap_s; shorter than min_chain frames are left alone. trajectory.tum holds the smoothed frames, keyframes.tum
+#   and map.db the pose graph's keyframes; summary.json ate.rmse_unsmoothed is the same run before it
+#   (dm_vo.tracking.smoothing, docs/vo.md "Motion prior").
+smoothing:
+  enabled: true
+  position_sigma: 0.003
+  rotation_sigma_deg: 0.2
+  accel_sigma: 0.2
+  rotation_rate_sigma_deg: 60.0
+  huber_k: 1.345
+  motion_kernel_k: 0.5
+  max_gap_s: 0.5
+  min_chain: 3
+  max_iters: 20
 max_frames: 0
 # Frames whose long side exceeds max_image_side pixels are downscaled (intrinsics and depth with them) with a
 # warning, bounding memory and time per frame; 0 = never. Frames above 100 MPix are refused with an error.

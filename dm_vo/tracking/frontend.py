@@ -53,6 +53,7 @@ from dm_vo.tracking.relocalization import Relocalizer
 from dm_vo.tracking.results import FrameObserver, FrameResult, FrontendReport, KeyframeEvent, VOTrajectory
 from dm_vo.tracking.reuse import KeyframeReuse
 from dm_vo.tracking.segments import Segments
+from dm_vo.tracking.smoothing import SmoothingConfig, smooth_trajectory
 from dm_vo.tracking.structure import sparse_structure
 from dm_vo.tracking.timing import Timings
 from dm_vo.types import Frame
@@ -79,11 +80,13 @@ class Frontend:
         keyframe_store: KeyframeStore | None = None,
         local_ba: LocalBAConfig | None = None,
         observers: Iterable[FrameObserver | None] = (),
+        smoothing: SmoothingConfig | None = None,
     ):
         self.matcher = matcher
         self.cfg = cfg = config or FrontendConfig()
         self.tv_cfg = two_view or TwoViewConfig()
         self.graph = PoseGraph(graph)
+        self.smoothing = smoothing or SmoothingConfig()
         self.stats = dict.fromkeys(STATS, 0)
         self.timings = Timings(("matcher", "geometry", "graph"))
         self.warnings: list[str] = []  # one line per kind of input problem met (unusable depth), first frame named
@@ -94,12 +97,14 @@ class Frontend:
         self.keyframes = KeyframeMemory(cfg, self.keyframe_store, self._extract)
         self.segments = Segments()
         self.reloc = Relocalizer(cfg, self.relpose, self.keyframes, self.segments)
-        # Local BA: on when enabled, or in a monocular run with local_ba.monocular and a matcher with persistent
-        # keypoints (active once the mode is known).
-        mono_ba = local_ba is not None and local_ba.monocular and getattr(matcher, "persistent_keypoints", True)
+        # Local BA: on when enabled, or in a monocular / RGB-D run with local_ba.monocular / local_ba.rgbd and a
+        # matcher with persistent keypoints (active once the mode is known).
+        persistent = getattr(matcher, "persistent_keypoints", True)
+        mono_ba = local_ba is not None and local_ba.monocular and persistent
+        rgbd_ba = local_ba is not None and local_ba.rgbd and persistent
         self.ba_hook = (LocalBAHook(local_ba, cfg, self.graph, self.keyframes.focal, self.stats, self.timings,
-                                    monocular=mono_ba)
-                        if local_ba is not None and (local_ba.enabled or mono_ba) else None)
+                                    monocular=mono_ba, rgbd=rgbd_ba)
+                        if local_ba is not None and (local_ba.enabled or mono_ba or rgbd_ba) else None)
         self.builder = GraphBuilder(self.graph, cfg, self.keyframes, self.segments, self.relpose, self.reloc,
                                     loop_detector, self.ba_hook, self.stats, self.timings)
         self.reuse = KeyframeReuse(cfg, self.graph, self.keyframes, self.segments, self.relpose, self.reloc,
@@ -365,6 +370,9 @@ class Frontend:
         if self.cfg.spread_corrections == "all" or (self.cfg.spread_corrections == "monocular" and self.mono):
             recs = spread_corrections(recs, kf_poses, self.keyframes.times, self._kf_links)
         traj = VOTrajectory.from_records(recs, kf_poses, self.keyframes.times)
+        frame_kf = recs["kf_id"][np.argsort(recs["index"], kind="stable")]  # the trajectory's order
+        with self.timings.timed("graph"):
+            traj = smooth_trajectory(traj, self.keyframes.info, frame_kf, self.smoothing)
         report = FrontendReport(traj, bool(self.mono), dict(self.stats), dict(self.timings), list(self.warnings),
                                 self.first_depth_problem, self.graph, self.local_ba is not None, self._records.nbytes)
         for obs in self.observers:

@@ -29,9 +29,10 @@ class LocalBAHook:
     """``add_keyframe`` / ``add_edge`` as the graph grows, ``refine`` after each new keyframe."""
 
     def __init__(self, cfg: LocalBAConfig, frontend: FrontendConfig, graph: PoseGraph, focal: Callable[[], float],
-                 stats: dict[str, int], timings: Timings, monocular: bool | None = None):
+                 stats: dict[str, int], timings: Timings, monocular: bool | None = None, rgbd: bool | None = None):
         self.ba = LocalBA(cfg, (frontend.depth_min, frontend.depth_max))
         self.on_in_mono = cfg.monocular if monocular is None else monocular  # BA in monocular runs
+        self.on_in_rgbd = cfg.rgbd if rgbd is None else rgbd  # BA in RGB-D runs
         self.cfg = frontend
         self.graph = graph
         self.focal = focal
@@ -45,10 +46,12 @@ class LocalBAHook:
         stats.setdefault("local_map_tracked", 0)
 
     def set_mode(self, mono: bool | None) -> None:
-        """The run's mode (None: not known yet): active when enabled, or monocular with ``monocular`` (the config's
-        ``local_ba.monocular``; the frontend turns it off for a matcher whose keypoints change per pair)."""
+        """The run's mode (None: not known yet): active when enabled, or in a monocular / RGB-D run with the config's
+        ``local_ba.monocular`` / ``local_ba.rgbd`` (the frontend turns both off for a matcher whose keypoints change
+        per pair)."""
         self.mono = bool(mono)
-        self.active = self.ba.cfg.enabled or (self.on_in_mono and self.mono)
+        by_mode = self.on_in_mono if self.mono else (self.on_in_rgbd and mono is not None)
+        self.active = self.ba.cfg.enabled or by_mode
         if self.active:
             self.timings.setdefault("local_ba", 0.0)
         else:

@@ -56,6 +56,7 @@ class VOTrajectory:
     kf_timestamps: np.ndarray
     kf_poses: np.ndarray
     gt_poses: list[np.ndarray | None]
+    unsmoothed_poses: np.ndarray | None = None  # [N,4,4] before the motion prior (None: not smoothed)
 
     @classmethod
     def from_records(cls, recs: np.ndarray, kf_poses: dict[int, np.ndarray],

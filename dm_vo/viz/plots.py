@@ -72,6 +72,32 @@ def plot_error_over_time(path: str | os.PathLike, t: np.ndarray, errors: np.ndar
     return _save(fig, path)
 
 
+def plot_smoothing(path: str | os.PathLike, t: np.ndarray, err_before: np.ndarray, err_after: np.ndarray,
+                   is_keyframe: np.ndarray, title: str) -> Path:
+    """The motion prior's figure: per-frame position errors [N,3] (metres, aligned to ground truth) before and
+    after it over time ``t`` [N], keyframes marked, and the error norms with their RMS."""
+    t = np.asarray(t) - float(t[0])
+    fig, axes = plt.subplots(4, 1, figsize=(11, 9), sharex=True)
+    for k, name in enumerate("xyz"):
+        ax = axes[k]
+        ax.plot(t, 1000 * err_before[:, k], color="tab:red", lw=0.9, label="tracked (before)")
+        ax.plot(t, 1000 * err_after[:, k], color="tab:blue", lw=1.2, label="smoothed")
+        ax.plot(t[is_keyframe], 1000 * err_after[is_keyframe, k], "k.", ms=4, label="keyframes (held)")
+        ax.set_ylabel(f"{name} error (mm)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8, ncol=3)
+    nb, na = np.linalg.norm(err_before, axis=1), np.linalg.norm(err_after, axis=1)
+    rms = lambda e: float(np.sqrt(np.mean(e ** 2)))  # noqa: E731
+    axes[3].plot(t, 1000 * nb, color="tab:red", lw=0.9, label=f"before, RMS {1000 * rms(nb):.2f} mm")
+    axes[3].plot(t, 1000 * na, color="tab:blue", lw=1.2, label=f"smoothed, RMS {1000 * rms(na):.2f} mm")
+    axes[3].set_ylabel("|error| (mm)")
+    axes[3].set_xlabel("time (s)")
+    axes[3].legend(loc="upper right", fontsize=8)
+    axes[3].grid(alpha=0.3)
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
 def plot_auc_curves(path: str | os.PathLike, errors_by_method: Mapping[str, Sequence[float]],
                     max_threshold: float = 20.0, thresholds: Sequence[float] = (5.0, 10.0, 20.0),
                     title: str = "pose error recall") -> Path:
