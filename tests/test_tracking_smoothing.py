@@ -128,8 +128,8 @@ def test_a_run_reports_both_and_keeps_its_keyframes(tmp_path):
     out = {}
     for on in (True, False):
         d = tmp_path / str(on)
-        run_sequence(frames, d, matcher="sift", config={"smoothing": {"enabled": on}, "rerun": {"enabled": False}},
-                     progress=False)
+        cfg = {"smoothing": {"enabled": on}, "rerun": {"enabled": False}, "local_ba": {"rgbd": False}}
+        run_sequence(frames, d, matcher="sift", config=cfg, progress=False)
         out[on] = (json.loads((d / "summary.json").read_text()), read_tum(d / "trajectory.tum"),
                    read_tum(d / "keyframes.tum"))
     (s_on, t_on, k_on), (s_off, t_off, k_off) = out[True], out[False]
@@ -141,4 +141,4 @@ def test_a_run_reports_both_and_keeps_its_keyframes(tmp_path):
     np.testing.assert_allclose(t_on.poses[at_kf], k_on.poses, atol=1e-6)
     moved = np.linalg.norm(t_on.positions - t_off.positions, axis=1)
     assert moved[~at_kf].max() > 1e-6 and moved.max() < 0.03  # smoothed, by millimetres
-    assert s_on["ate"]["rmse"] < 0.8 * s_off["ate"]["rmse"]  # and better (6.3 -> 4.0 mm when written)
+    assert s_on["ate"]["rmse"] < 0.8 * s_off["ate"]["rmse"]  # and better (6.3 -> 4.0 mm; 3.3 -> 2.6 with the BA)

@@ -1,14 +1,14 @@
 """Smooth the tracked frames' poses with a constant-velocity motion prior (GTSAM, at the end of a run).
 
 Every tracking frame is posed on its own (PnP against its keyframe and the local map), so consecutive frames carry
-independent errors of a few millimetres: on TUM fr1 xyz the positions jump 6.4 mm RMS from frame to frame against
-the ground truth's 3 mm. A camera that is carried or driven cannot do that at 30 Hz. Here each frame's estimate
+independent errors of a few millimetres: on TUM fr1 xyz a frame's error changes by 6.2 mm RMS from one frame to the
+next (2.1 mm after this). A camera that is carried or driven cannot move like that at 30 Hz. Here each frame's estimate
 becomes a robust (Huber) measurement of a ``gtsam.NavState`` (attitude, position, velocity), and consecutive
 states are joined by ``gtsam.ConstantVelocityFactor`` under a white-noise-acceleration model (velocity a random
 walk with density ``accel_sigma``) under a Huber kernel, so a real jolt is kept rather than smeared; then
 Levenberg-Marquardt solves all of it at once (a fixed-interval smoother). The keyframes' frames are held where the
-pose graph and the local BA put them. Frames far apart in time are barely coupled (the factor's sigmas grow with the gap), so low-rate sequences keep
-their poses; chains break at a new segment and at gaps above ``max_gap_s``.
+pose graph and the local BA put them. Frames far apart in time are barely coupled (the factor's sigmas grow with
+the gap), so low-rate sequences keep their poses; chains break at a new segment and at gaps above ``max_gap_s``.
 
 Units: positions and ``accel_sigma`` / ``position_sigma`` are in scene depths (the median depth of the keyframes),
 so a monocular run, whose map unit is arbitrary, is smoothed exactly as the same run with metric depth.
