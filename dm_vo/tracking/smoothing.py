@@ -62,13 +62,6 @@ def chains(timestamps: np.ndarray, segments: np.ndarray, max_gap_s: float) -> li
     return [c for c in np.split(order, breaks) if len(c)]
 
 
-def _initial_velocity(P: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """[N,3] central-difference velocities (one-sided at the ends) of positions ``P`` at times ``t``."""
-    if len(P) < 2:
-        return np.zeros_like(P)
-    return np.gradient(P, t, axis=0)
-
-
 def smooth_poses(timestamps: np.ndarray, poses: np.ndarray, segments: np.ndarray, scene_depth: float,
                  cfg: SmoothingConfig | None = None, fixed: np.ndarray | None = None) -> np.ndarray:
     """[N,4,4] camera-to-world ``poses`` at ``timestamps`` [N] (seconds), ``segments`` [N] -> the smoothed poses.
@@ -89,12 +82,13 @@ def smooth_poses(timestamps: np.ndarray, poses: np.ndarray, segments: np.ndarray
     hold = gtsam.noiseModel.Diagonal.Sigmas(np.r_[[_HELD] * 3, [_HELD * s] * 3, [_FREE * s] * 3])
     fixed = np.zeros(len(poses), bool) if fixed is None else np.asarray(fixed, bool)
     q, w = cfg.accel_sigma * s, np.deg2rad(cfg.rotation_rate_sigma_deg)
+    motion_kernel = gtsam.noiseModel.mEstimator.Huber.Create(cfg.motion_kernel_k) if cfg.motion_kernel_k > 0 else None
     graph, values, keys = gtsam.NonlinearFactorGraph(), gtsam.Values(), []
     for chain in chains(timestamps, np.asarray(segments), cfg.max_gap_s):
         if len(chain) < cfg.min_chain:
             continue
         t = timestamps[chain]
-        vel = _initial_velocity(poses[chain, :3, 3], t)
+        vel = np.gradient(poses[chain, :3, 3], t, axis=0)  # start: central differences (chains have >= 3 frames)
         for j, i in enumerate(chain):
             state = gtsam.NavState(gtsam.Rot3(poses[i, :3, :3]), poses[i, :3, 3], vel[j])
             values.insert(int(i), state)
@@ -103,9 +97,8 @@ def smooth_poses(timestamps: np.ndarray, poses: np.ndarray, segments: np.ndarray
             dt = float(t[j + 1] - t[j])
             sig = np.r_[[w * np.sqrt(dt)] * 3, [q * np.sqrt(dt ** 3 / 3.0)] * 3, [q * np.sqrt(dt)] * 3]
             model = gtsam.noiseModel.Diagonal.Sigmas(sig)
-            if cfg.motion_kernel_k > 0:
-                model = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(cfg.motion_kernel_k),
-                                                       model)
+            if motion_kernel is not None:
+                model = gtsam.noiseModel.Robust.Create(motion_kernel, model)
             graph.add(gtsam.ConstantVelocityFactor(int(chain[j]), int(chain[j + 1]), dt, model))
         keys.extend(int(i) for i in chain)
     if not keys:
