@@ -21,6 +21,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="'default' (shipped weights for the preset), a checkpoint .pt, or 'none' (random)")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default: cpu)")
     p.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16", "fp16"])
+    p.add_argument("--subpixel", action="store_true",
+                   help="refine image 1's match points photometrically at full resolution (better two-view poses "
+                        "at small baselines; docs/matcher.md \"Photometric refinement\")")
     p.add_argument("--max-draw", type=positive_int, default=2000, help="draw at most this many (most confident) matches")
     p.set_defaults(func=run)
 
@@ -78,18 +81,24 @@ def run(args: argparse.Namespace) -> int:
                  is_ours=lambda p: png_tag(p) == "match")
     img0, img1 = _read(args.image0), _read(args.image1)
     matcher = DeepMatcherMatcher(preset=args.preset, weights=args.weights, device=args.device,
-                                 precision=args.precision)
+                                 precision=args.precision, subpixel=args.subpixel)
     t0 = time.perf_counter()
     m = matcher.match(img0, img1)
     dt = time.perf_counter() - t0
     state = "trained" if matcher.trained else "RANDOM weights"
-    text = f"{len(m)} matches  {matcher.preset} ({state})"
+    text = f"{len(m)} matches  {matcher.preset} ({state}){'  + photometric refinement' if args.subpixel else ''}"
     _save(args.out, draw_matches(img0, img1, m.kpts0, m.kpts1, m.confidence, args.max_draw, text))
     mean = float(m.confidence.mean()) if len(m) else 0.0
     print(f"{len(m)} matches (mean confidence {mean:.3f}) in {dt:.2f} s, preset {matcher.preset} ({state}), "
           f"{img0.shape[1]}x{img0.shape[0]} vs {img1.shape[1]}x{img1.shape[0]} (network input "
-          f"{_size(matcher, img0)} vs {_size(matcher, img1)}) -> {args.out}")
+          f"{_size(matcher, img0)} vs {_size(matcher, img1)}){_refined(matcher)} -> {args.out}")
     return 0
+
+
+def _refined(matcher) -> str:
+    """What the photometric refinement did, for the summary line ("" when it is off)."""
+    frac = matcher.run_info()["subpixel"]["refined_fraction"]
+    return "" if frac is None else f", {100 * frac:.0f} % of the matches refined photometrically"
 
 
 def _size(matcher, image) -> str:

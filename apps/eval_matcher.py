@@ -61,6 +61,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="FMM refinement passes (default: the checkpoint's; 1 = the paper's single pass)")
     ap.add_argument("--symmetric-fine", action=argparse.BooleanOptionalAction, default=None,
                     help="refine in both directions and average (default: the checkpoint's setting)")
+    ap.add_argument("--subpixel", action="store_true",
+                    help="also DeepMatcher with its matches refined photometrically at full resolution "
+                         "(dm_vo.matchers.subpixel, on in the VO), as deepmatcher+subpixel")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--out", default=None, help="write the results as JSON (and a .md table beside it)")
     ap.add_argument("--overwrite", action="store_true", help="replace --out even if it is not an eval_matcher JSON")
@@ -83,7 +86,8 @@ def _run(args: argparse.Namespace) -> int:
                      overwrite=args.overwrite, single_file=True, is_ours=json_with_keys("checkpoint", "results"))
     size = tuple(int(v) for v in args.size.lower().split("x")) if args.checkpoint else None
     matchers = build_matchers(args.checkpoint, size, baselines=not args.no_baselines, xfeat=not args.no_xfeat,
-                              fine_passes=args.fine_passes, symmetric_fine=args.symmetric_fine)
+                              fine_passes=args.fine_passes, symmetric_fine=args.symmetric_fine,
+                              subpixel=args.subpixel)
     gaps = [int(g) for g in args.tum_gaps.split(",") if g.strip()] if args.tum else []
     wide: list[int] = []
     if args.tum_wide:

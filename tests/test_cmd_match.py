@@ -42,6 +42,14 @@ def test_match_draws_and_prints_summary(pair, tmp_path, capsys):
     assert drawn is not None and drawn.shape == (120, 160 + 130, 3)
 
 
+def test_match_with_the_photometric_refinement_says_how_many_it_moved(pair, tmp_path, capsys):
+    p0, p1, ck = pair
+    out = tmp_path / "m.png"
+    rc = main(["match", str(p0), str(p1), "--out", str(out), "--weights", str(ck), "--precision", "fp32", "--subpixel"])
+    line = capsys.readouterr().out.strip()
+    assert rc == 0 and out.is_file() and "% of the matches refined photometrically" in line
+
+
 def test_bad_paths_are_one_line_errors(pair, tmp_path, capsys):
     p0, _, ck = pair
     rc = main(["match", str(p0), str(tmp_path / "nope.png"), "--weights", str(ck)])

@@ -141,3 +141,28 @@ def test_tum_wide_split_holds_the_pairs_10_to_19_frames_apart(tmp_path: Path) ->
     assert list(both) == ["scannet15", "tum_fr2_desk", "tum_fr2_desk_wide"]
     assert len(both["tum_fr2_desk"]["deepmatcher"]["pair_names"]) == 19
     assert len(both["tum_fr2_desk_wide"]["deepmatcher"]["pair_names"]) == 8
+
+
+def test_build_matchers_adds_deepmatcher_with_the_photometric_refinement(tmp_path: Path) -> None:
+    import cv2
+    import torch
+
+    from dm_vo.eval.matcher_comparison import build_matchers
+    from matcher.checkpoint import save_checkpoint
+    from matcher.config import load_preset
+    from matcher.model import DeepMatcher
+
+    torch.manual_seed(0)
+    net = DeepMatcher(load_preset("deepmatcher-cpu", dict(
+        stem_dim=8, backbone_widths=[8, 16, 32], coarse_dim=32, fine_dim=16, num_units=1, fine_units=1,
+        fine_head_dim=32, resolution=[96, 64], match_threshold=0.0, confidence_threshold=0.0)))
+    ckpt = save_checkpoint(tmp_path / "tiny.pt", net)
+    matchers = build_matchers(str(ckpt), (96, 64), baselines=False, subpixel=True)
+    assert list(matchers) == ["deepmatcher", "deepmatcher+subpixel"]
+    rng = np.random.default_rng(3)
+    a = cv2.normalize(cv2.GaussianBlur(rng.uniform(0, 255, (128, 192)).astype(np.float32), (0, 0), 2.0), None, 0, 255,
+                      cv2.NORM_MINMAX).astype(np.uint8)
+    b = np.roll(a, 1, axis=0)
+    plain, refined = (m.match(a, b) for m in matchers.values())
+    assert np.array_equal(plain.kpts0, refined.kpts0) and len(plain) == len(refined) > 0
+    assert not np.array_equal(plain.kpts1, refined.kpts1)

@@ -134,3 +134,26 @@ def test_keypoints_persist_without_the_symmetric_refinement(tmp_path):
     anchored = create_matcher("deepmatcher", weights=str(path), precision="fp32")  # anchored by default
     assert anchored.persistent_keypoints and anchored.model.config.symmetric_fine
     assert on_grid(anchored.match(a, b).kpts0) and on_grid(anchored.match(a, c).kpts0)
+
+
+def test_subpixel_option_refines_image1_points_only(ckpt):
+    """``subpixel``: off by default; on, image 0's keypoints and the confidences are the network's, image 1's are
+    moved by at most ``max_shift_px``; the run report says how many moved; bad settings are one-line errors."""
+    import cv2
+
+    rng = np.random.default_rng(7)
+    a = cv2.GaussianBlur(rng.uniform(0, 255, (64, 96)).astype(np.float32), (0, 0), 1.5)
+    a = cv2.normalize(a, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    b = np.roll(a, 1, axis=1)
+    plain = create_matcher("deepmatcher", weights=str(ckpt), precision="fp32")
+    assert not plain.subpixel.enabled and plain.run_info()["subpixel"]["refined_fraction"] is None
+    refined = create_matcher("deepmatcher", weights=str(ckpt), precision="fp32", subpixel={"max_shift_px": 2.0})
+    p, r = plain.match(a, b), refined.match(a, b)
+    assert np.array_equal(p.kpts0, r.kpts0) and np.array_equal(p.confidence, r.confidence)
+    shift = np.linalg.norm(r.kpts1 - p.kpts1, axis=1)
+    assert shift.max() < 2.0 and (shift > 0).any()
+    assert 0 < refined.run_info()["subpixel"]["refined_fraction"] <= 1
+    with pytest.raises(DmVoError, match="unknown keys"):
+        create_matcher("deepmatcher", weights=str(ckpt), subpixel={"window": 5})
+    with pytest.raises(DmVoError, match="use true, false"):
+        create_matcher("deepmatcher", weights=str(ckpt), subpixel="yes")

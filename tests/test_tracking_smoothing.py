@@ -103,6 +103,30 @@ def test_disabled_short_chains_and_no_depth_change_nothing():
     np.testing.assert_array_equal(on.poses[[0, 6]], meas[[0, 6]])
 
 
+def test_a_solver_failure_keeps_the_trajectory_and_says_so(monkeypatch):
+    import dm_vo.tracking.smoothing as sm
+    from dm_vo.tracking.keyframes import KeyframeInfo
+    from dm_vo.tracking.results import VOTrajectory
+
+    class Failing:
+        def __init__(self, *args):
+            pass
+
+        def optimize(self):
+            raise RuntimeError("Indeterminant linear system")
+
+    monkeypatch.setattr(sm.gtsam, "LevenbergMarquardtOptimizer", Failing)
+    t, truth = _path(10)
+    meas = _noisy(truth, 0.003, seed=4)
+    assert sm.smooth_poses(t, meas, np.zeros(10), 1.0) is None
+    traj = VOTrajectory(list(range(10)), t, meas, [0], t[:1], meas[:1], [None] * 10)
+    said: list[str] = []
+    out = sm.smooth_trajectory(traj, {0: KeyframeInfo(0, 0, None, 1.0)}, np.zeros(10, np.int64), SmoothingConfig(),
+                               said.append)
+    assert out is traj and out.unsmoothed_poses is None  # summary.json: smoothing.enabled false
+    assert len(said) == 1 and "not smoothed" in said[0]
+
+
 def test_smoothing_settings_are_checked():
     from dm_vo.errors import DmVoError
     from dm_vo.vo_runner import load_vo_config

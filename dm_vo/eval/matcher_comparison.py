@@ -24,6 +24,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from dm_vo.matchers.base import Matcher, Matches
+from dm_vo.matchers.subpixel import SubpixelConfig, refine_matches
 
 REFERENCE = "deepmatcher"
 # the wide-baseline split of the TUM fr2 desk frames (issue #20): pairs 1.0-1.9 s apart at 10 Hz, 55 pairs of
@@ -36,7 +37,8 @@ class DeepMatcherEval(Matcher):
 
     name = "deepmatcher"
 
-    def __init__(self, model, size: tuple[int, int] | None, device: str = "cpu", threshold: float | None = None) -> None:
+    def __init__(self, model, size: tuple[int, int] | None, device: str = "cpu", threshold: float | None = None,
+                 subpixel: SubpixelConfig | None = None) -> None:
         import torch
 
         self.torch = torch
@@ -44,6 +46,9 @@ class DeepMatcherEval(Matcher):
         self.size = size  # (W, H) network input, None = the image as given (cropped to a multiple of 8)
         self.device = device
         self.threshold = threshold
+        self.subpixel = subpixel  # photometric refinement of image 1's points at full resolution (None: off)
+        if subpixel is not None and subpixel.enabled:
+            self.name = "deepmatcher+subpixel"
 
     def extract(self, image: np.ndarray) -> Any:
         import cv2
@@ -56,10 +61,10 @@ class DeepMatcherEval(Matcher):
             W, H = w // 8 * 8, h // 8 * 8
         r = cv2.resize(g, (W, H), interpolation=cv2.INTER_AREA) if (W, H) != (w, h) else g
         t = self.torch.from_numpy(r).float().div(255.0)[None, None].to(self.device)
-        return t, (w / W, h / H)
+        return t, (w / W, h / H), g
 
     def match_features(self, feats0: Any, feats1: Any) -> Matches:
-        (t0, s0), (t1, s1) = feats0, feats1
+        (t0, s0, g0), (t1, s1, g1) = feats0, feats1
         with self.torch.no_grad():
             out = self.model(t0, t1)
         k0 = out["kpts0"].float().cpu().numpy()
@@ -67,7 +72,10 @@ class DeepMatcherEval(Matcher):
         sc = out["score"].float().cpu().numpy()
         k0 = (k0 + 0.5) * np.array(s0) - 0.5
         k1 = (k1 + 0.5) * np.array(s1) - 0.5
-        return Matches(k0.astype(np.float32), k1.astype(np.float32), np.clip(sc, 1e-6, 1).astype(np.float32))
+        m = Matches(k0.astype(np.float32), k1.astype(np.float32), np.clip(sc, 1e-6, 1).astype(np.float32))
+        if self.subpixel is not None and self.subpixel.enabled:
+            m = refine_matches(g0, g1, m, self.subpixel)[0]
+        return m
 
 
 def apply_refinement_options(model, fine_passes: int | None, symmetric_fine: bool | None) -> None:
@@ -80,9 +88,12 @@ def apply_refinement_options(model, fine_passes: int | None, symmetric_fine: boo
 
 
 def build_matchers(checkpoint: str | None, size: tuple[int, int] | None, baselines: bool = True, xfeat: bool = True,
-                   fine_passes: int | None = None, symmetric_fine: bool | None = None) -> dict[str, Matcher]:
+                   fine_passes: int | None = None, symmetric_fine: bool | None = None,
+                   subpixel: bool = False) -> dict[str, Matcher]:
     """DeepMatcher from ``checkpoint`` (training run .pt or shipped weights) at network input ``size`` (W, H), and
-    the SIFT / ORB / XFeat+LighterGlue baselines (XFeat skipped with a note on stderr where it is not installed)."""
+    the SIFT / ORB / XFeat+LighterGlue baselines (XFeat skipped with a note on stderr where it is not installed).
+    ``subpixel``: DeepMatcher a second time, its matches refined photometrically (``dm_vo.matchers.subpixel``, the
+    VO adapter's default), as ``deepmatcher+subpixel``."""
     from dm_vo.errors import DmVoError
 
     matchers: dict[str, Matcher] = {}
@@ -92,6 +103,8 @@ def build_matchers(checkpoint: str | None, size: tuple[int, int] | None, baselin
         model = load_any(checkpoint)
         apply_refinement_options(model, fine_passes, symmetric_fine)
         matchers[REFERENCE] = DeepMatcherEval(model, size)
+        if subpixel:
+            matchers["deepmatcher+subpixel"] = DeepMatcherEval(model, size, subpixel=SubpixelConfig())
     if baselines:
         from dm_vo.matchers import create_matcher
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -11,6 +12,8 @@ import numpy as np
 
 from dm_vo.errors import DmVoError
 from dm_vo.matchers.base import Matcher, Matches
+from dm_vo.matchers.sift import to_gray
+from dm_vo.matchers.subpixel import SubpixelConfig, refine_matches
 
 
 _LIBC: ctypes.CDLL | None | bool = False  # False: not looked up yet; None: not glibc
@@ -36,6 +39,30 @@ def release_freed_memory() -> bool:
     return True
 
 
+@dataclass
+class DeepMatcherFeatures:
+    """The network's features of one image and, for the photometric refinement, its full-resolution grayscale."""
+
+    net: Any  # matcher.api.Features
+    gray: np.ndarray | None  # uint8 [H,W]; None when the refinement is off
+
+
+def subpixel_config(option: bool | dict | SubpixelConfig | None) -> SubpixelConfig:
+    """The ``subpixel`` matcher option as a config: true / false (None: false), or a dict of ``SubpixelConfig``
+    fields (enabled unless it says otherwise)."""
+    if isinstance(option, SubpixelConfig):
+        return option
+    if option is None or isinstance(option, bool):
+        return SubpixelConfig(enabled=bool(option))
+    if isinstance(option, dict):
+        known = {f.name for f in fields(SubpixelConfig)}
+        bad = sorted(set(option) - known)
+        if bad:
+            raise DmVoError(f"deepmatcher option subpixel: unknown keys {bad}; use {sorted(known)}")
+        return SubpixelConfig(**option)
+    raise DmVoError(f"deepmatcher option subpixel={option!r}: use true, false or a mapping of its settings")
+
+
 class DeepMatcherMatcher(Matcher):
     """Options: preset (name or YAML; None = best shipped), weights ("default", a checkpoint path, or None for
     random), device ("cpu", "cuda"), precision ("auto", "fp32", "bf16", "fp16"), compile (torch.compile),
@@ -46,7 +73,9 @@ class DeepMatcherMatcher(Matcher):
     in every pair, so the VO's multi-view tracks and monocular local BA work, docs/vo.md "DeepMatcher tracks"),
     release_memory (after each matching, return the freed heap pages to the system, glibc only: without it the
     multi-megabyte transient tensors fragment the heap and RSS grows with every frame; see docs/vo.md "Memory with
-    DeepMatcher"). ``input_sizes`` records the network input used for each image size seen."""
+    DeepMatcher"), subpixel (true / false / settings of ``dm_vo.matchers.subpixel.SubpixelConfig``: image 1's
+    points refined photometrically at full resolution, image 0's kept; docs/matcher.md "Photometric refinement").
+    ``input_sizes`` records the network input used for each image size seen."""
 
     name = "deepmatcher"
 
@@ -62,6 +91,7 @@ class DeepMatcherMatcher(Matcher):
         symmetric_fine: bool | None = None,
         symmetric_anchor: bool | None = True,
         release_memory: bool = True,
+        subpixel: bool | dict | SubpixelConfig | None = False,
     ) -> None:
         from matcher import MatcherError, load_model
 
@@ -80,6 +110,8 @@ class DeepMatcherMatcher(Matcher):
         self.trained = self.model.trained
         self.input_sizes: dict[tuple[int, int], tuple[int, int]] = {}  # image (W, H) -> network input (w, h)
         self.release_memory = bool(release_memory)
+        self.subpixel = subpixel_config(subpixel)
+        self._refined = [0, 0]  # matches the refinement moved, matches it was given
 
     @property
     def persistent_keypoints(self) -> bool:
@@ -97,7 +129,7 @@ class DeepMatcherMatcher(Matcher):
         except MatcherError as e:
             raise DmVoError(str(e)) from None
         self.input_sizes.setdefault(feats.image_size, (feats.hw_i[1], feats.hw_i[0]))
-        return feats
+        return DeepMatcherFeatures(feats, to_gray(image) if self.subpixel.enabled else None)
 
     def input_size(self, width: int, height: int) -> tuple[int, int]:
         """Network input (w, h) for a ``width`` x ``height`` image."""
@@ -110,13 +142,20 @@ class DeepMatcherMatcher(Matcher):
                 "device": str(self.model.device), "precision": str(self.model.dtype).removeprefix("torch."),
                 "input_long_side": self.model.config.input_long_side or None,
                 "resolution_box": None if self.model.config.input_long_side else list(self.model.config.resolution),
-                "input_sizes": [{"image": list(k), "network_input": list(v)} for k, v in self.input_sizes.items()]}
+                "input_sizes": [{"image": list(k), "network_input": list(v)} for k, v in self.input_sizes.items()],
+                "subpixel": {"enabled": self.subpixel.enabled, "window_px": self.subpixel.window_px,
+                             "refined_fraction": self._refined[0] / self._refined[1] if self._refined[1] else None}}
 
-    def match_features(self, feats0: Any, feats1: Any) -> Matches:
-        out = self.model.match_features(feats0, feats1)
+    def match_features(self, feats0: DeepMatcherFeatures, feats1: DeepMatcherFeatures) -> Matches:
+        out = self.model.match_features(feats0.net, feats1.net)
         if self.release_memory:
             release_freed_memory()
-        return Matches(out["kpts0"], out["kpts1"], out["confidence"])
+        m = Matches(out["kpts0"], out["kpts1"], out["confidence"])
+        if self.subpixel.enabled and feats0.gray is not None and feats1.gray is not None and len(m):
+            m, moved = refine_matches(feats0.gray, feats1.gray, m, self.subpixel)
+            self._refined[0] += int(moved.sum())
+            self._refined[1] += len(moved)
+        return m
 
     def __repr__(self) -> str:
         return f"DeepMatcherMatcher({self.model!r})"

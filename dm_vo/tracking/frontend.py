@@ -372,7 +372,7 @@ class Frontend:
         traj = VOTrajectory.from_records(recs, kf_poses, self.keyframes.times)
         frame_kf = recs["kf_id"][np.argsort(recs["index"], kind="stable")]  # the trajectory's order
         with self.timings.timed("graph"):
-            traj = smooth_trajectory(traj, self.keyframes.info, frame_kf, self.smoothing)
+            traj = smooth_trajectory(traj, self.keyframes.info, frame_kf, self.smoothing, self.warnings.append)
         report = FrontendReport(traj, bool(self.mono), dict(self.stats), dict(self.timings), list(self.warnings),
                                 self.first_depth_problem, self.graph, self.local_ba is not None, self._records.nbytes)
         for obs in self.observers:

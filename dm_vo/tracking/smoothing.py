@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Callable, ClassVar
 
 import gtsam
 import numpy as np
@@ -63,8 +63,9 @@ def chains(timestamps: np.ndarray, segments: np.ndarray, max_gap_s: float) -> li
 
 
 def smooth_poses(timestamps: np.ndarray, poses: np.ndarray, segments: np.ndarray, scene_depth: float,
-                 cfg: SmoothingConfig | None = None, fixed: np.ndarray | None = None) -> np.ndarray:
-    """[N,4,4] camera-to-world ``poses`` at ``timestamps`` [N] (seconds), ``segments`` [N] -> the smoothed poses.
+                 cfg: SmoothingConfig | None = None, fixed: np.ndarray | None = None) -> np.ndarray | None:
+    """[N,4,4] camera-to-world ``poses`` at ``timestamps`` [N] (seconds), ``segments`` [N] -> the smoothed poses
+    (None where GTSAM's solver fails).
 
     ``scene_depth`` (> 0, map units) converts the config's sigmas into map units; ``fixed`` [N] bool: frames that
     keep their pose (the keyframes, whose poses the pose graph and the local BA decided)."""
@@ -107,8 +108,8 @@ def smooth_poses(timestamps: np.ndarray, poses: np.ndarray, segments: np.ndarray
     params.setMaxIterations(cfg.max_iters)
     try:
         result = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
-    except RuntimeError:  # an indeterminate system: keep the poses as measured rather than fail the run
-        return out
+    except RuntimeError:  # an indeterminate system: the caller keeps the poses as measured rather than fail the run
+        return None
     for i in keys:
         if fixed[i]:
             continue
@@ -119,9 +120,10 @@ def smooth_poses(timestamps: np.ndarray, poses: np.ndarray, segments: np.ndarray
 
 
 def smooth_trajectory(traj: VOTrajectory, keyframes: dict[int, KeyframeInfo], frame_kf: np.ndarray,
-                      cfg: SmoothingConfig) -> VOTrajectory:
+                      cfg: SmoothingConfig, warn: Callable[[str], None] | None = None) -> VOTrajectory:
     """``traj`` with its tracking frames smoothed and its keyframes held (``unsmoothed_poses`` keeps the input).
-    ``frame_kf`` [N]: each frame's keyframe id, whose ``keyframes`` entry gives its segment."""
+    ``frame_kf`` [N]: each frame's keyframe id, whose ``keyframes`` entry gives its segment. Where the solver
+    fails, ``traj`` unchanged and a line to ``warn``."""
     depths = np.asarray([k.median_depth for k in keyframes.values()], np.float64)
     depths = depths[np.isfinite(depths) & (depths > 0)]
     if not cfg.enabled or not len(depths) or len(traj.poses) < cfg.min_chain:
@@ -129,4 +131,8 @@ def smooth_trajectory(traj: VOTrajectory, keyframes: dict[int, KeyframeInfo], fr
     segments = np.array([keyframes[int(k)].segment if int(k) in keyframes else -1 for k in frame_kf], np.int64)
     fixed = np.isin(np.asarray(traj.frame_indices), [k.frame_index for k in keyframes.values()])
     poses = smooth_poses(traj.timestamps, traj.poses, segments, float(np.median(depths)), cfg, fixed)
+    if poses is None:
+        if warn is not None:
+            warn("smoothing: GTSAM's solver failed on the motion prior; the trajectory is as tracked, not smoothed")
+        return traj
     return dataclasses.replace(traj, poses=poses, unsmoothed_poses=traj.poses)
