@@ -63,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="refine in both directions and average (default: the checkpoint's setting)")
     ap.add_argument("--subpixel", action="store_true",
                     help="also DeepMatcher with its matches refined photometrically at full resolution "
-                         "(dm_vo.matchers.subpixel, on in the VO), as deepmatcher+subpixel")
+                         "(dm_vo.matchers.subpixel; an option of the VO, off by default), as deepmatcher+subpixel")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--out", default=None, help="write the results as JSON (and a .md table beside it)")
     ap.add_argument("--overwrite", action="store_true", help="replace --out even if it is not an eval_matcher JSON")

@@ -92,8 +92,8 @@ def build_matchers(checkpoint: str | None, size: tuple[int, int] | None, baselin
                    subpixel: bool = False) -> dict[str, Matcher]:
     """DeepMatcher from ``checkpoint`` (training run .pt or shipped weights) at network input ``size`` (W, H), and
     the SIFT / ORB / XFeat+LighterGlue baselines (XFeat skipped with a note on stderr where it is not installed).
-    ``subpixel``: DeepMatcher a second time, its matches refined photometrically (``dm_vo.matchers.subpixel``, the
-    VO adapter's default), as ``deepmatcher+subpixel``."""
+    ``subpixel``: DeepMatcher a second time, its matches refined photometrically (``dm_vo.matchers.subpixel``, an
+    option of the VO adapter, off by default), as ``deepmatcher+subpixel``."""
     from dm_vo.errors import DmVoError
 
     matchers: dict[str, Matcher] = {}

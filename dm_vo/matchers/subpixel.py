@@ -1,12 +1,13 @@
 """Photometric sub-pixel refinement of matches at the images' full resolution (OpenCV's Lucas-Kanade).
 
-DeepMatcher places its matches from 1/8- and 1/2-resolution features of a network input of at most 640 pixels; on
-real consecutive frames the pose from them is less precise than SIFT's at small baselines (pose AUC@5 on TUM fr2
-desk, docs/matcher.md "Photometric refinement"). Each match's image-1 point is moved to where the patch around its
-image-0 point fits best (``cv2.calcOpticalFlowPyrLK`` started at the match), and kept only where the flow back
-returns to the image-0 point: image 0's keypoints do not move, so a keyframe's keypoints stay one set across its
-pairs and the VO's multi-view tracks are unchanged. A match whose refinement fails or moves too far keeps its
-network position.
+DeepMatcher places its matches from 1/8- and 1/2-resolution features of a network input of at most 640 pixels; in
+the VO's anchored mode the pose from them is less precise than SIFT's at small baselines (pose AUC@5 17.0 against
+20.5 on TUM fr2 desk frames 1 and 3 apart; 20.5-21.5 with this refinement; docs/matcher.md "Photometric
+refinement"). Each match's image-1 point is moved to where the patch around its image-0 point fits best
+(``cv2.calcOpticalFlowPyrLK`` started at the match), and kept only where the flow back returns to the image-0 point:
+image 0's keypoints do not move, so a keyframe's keypoints stay one set across its pairs and the VO's multi-view
+tracks are unchanged. A match whose refinement fails or moves too far keeps its network position. Measured no better
+in the VO, so the VO leaves it off (docs/vo.md).
 """
 
 from __future__ import annotations
