@@ -210,6 +210,8 @@ def _ddp_worker(rank: int, world: int, port: int, cfg_path: str, out: str) -> No
     out_["loss"].backward()
     if rank == 0:
         torch.save({n: p.grad.clone() for n, p in model.named_parameters() if p.grad is not None}, out)
+    # both ranks leave together: rank 1 tearing gloo down while rank 0 still saves aborted a child once in CI
+    torch.distributed.barrier()
     torch.distributed.destroy_process_group()
 
 
