@@ -153,7 +153,7 @@ def test_subpixel_option_refines_image1_points_only(ckpt):
     shift = np.linalg.norm(r.kpts1 - p.kpts1, axis=1)
     assert shift.max() < 2.0 and (shift > 0).any()
     assert 0 < refined.run_info()["subpixel"]["refined_fraction"] <= 1
-    with pytest.raises(DmVoError, match="unknown keys"):
+    with pytest.raises(DmVoError, match=r"subpixel: unknown key\(s\) window; valid: "):
         create_matcher("deepmatcher", weights=str(ckpt), subpixel={"window": 5})
     with pytest.raises(DmVoError, match="use true, false"):
         create_matcher("deepmatcher", weights=str(ckpt), subpixel="yes")

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from dm_vo.config_merge import merge_config
 from dm_vo.errors import DmVoError
 from dm_vo.matchers.base import Matcher, Matches
 from dm_vo.matchers.sift import to_gray
@@ -55,11 +56,7 @@ def subpixel_config(option: bool | dict | SubpixelConfig | None) -> SubpixelConf
     if option is None or isinstance(option, bool):
         return SubpixelConfig(enabled=bool(option))
     if isinstance(option, dict):
-        known = {f.name for f in fields(SubpixelConfig)}
-        bad = sorted(set(option) - known)
-        if bad:
-            raise DmVoError(f"deepmatcher option subpixel: unknown keys {bad}; use {sorted(known)}")
-        return SubpixelConfig(**option)
+        return merge_config(SubpixelConfig(), option, "deepmatcher option subpixel")
     raise DmVoError(f"deepmatcher option subpixel={option!r}: use true, false or a mapping of its settings")
 
 

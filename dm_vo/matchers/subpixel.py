@@ -13,11 +13,12 @@ in the VO, so the VO leaves it off (docs/vo.md).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import cv2
 import numpy as np
 
-from dm_vo.errors import DmVoError
+from dm_vo.config_merge import NON_NEGATIVE, POSITIVE, at_least, check_config
 from dm_vo.matchers.base import Matches
 
 
@@ -33,11 +34,16 @@ class SubpixelConfig:
     max_iters: int = 30
     epsilon: float = 1e-3  # pixels: the iterations stop once a step is smaller
 
+    RANGES: ClassVar[dict] = {  # checked by dm_vo.config_merge (merge_config, check_config)
+        "window_px": at_least(3), "levels": NON_NEGATIVE, "max_shift_px": POSITIVE, "back_px": POSITIVE,
+        "max_iters": at_least(1), "epsilon": POSITIVE,
+    }
+
     def __post_init__(self) -> None:
-        if self.window_px < 3 or self.window_px % 2 == 0:
-            raise DmVoError(f"subpixel.window_px={self.window_px}: use an odd size >= 3")
-        if self.levels < 0 or self.max_shift_px <= 0 or self.back_px <= 0 or self.max_iters < 1 or self.epsilon <= 0:
-            raise DmVoError("subpixel: levels >= 0, max_shift_px > 0, back_px > 0, max_iters >= 1, epsilon > 0")
+        check_config(self, "subpixel")  # built directly as well as merged from a matcher option
+
+    def validate(self) -> str | None:
+        return None if self.window_px % 2 else f"window_px={self.window_px}: use an odd size"
 
 
 def refine_matches(gray0: np.ndarray, gray1: np.ndarray, matches: Matches,
