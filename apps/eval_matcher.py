@@ -58,9 +58,11 @@ def main(argv: list[str] | None = None) -> int:
                     help="estimate each pair's pose under this many RANSAC seeds; reports the mean AUC and feeds the "
                          "bootstrap (the AUC columns stay seed 0, the protocol's single draw)")
     ap.add_argument("--fine-passes", type=int, default=None,
-                    help="FMM refinement passes (default: the checkpoint's; 1 = the paper's single pass)")
+                    help="FMM refinement passes (default: the manifest's for shipped weights, else the "
+                         "checkpoint's; 1 = the paper's single pass)")
     ap.add_argument("--symmetric-fine", action=argparse.BooleanOptionalAction, default=None,
-                    help="refine in both directions and average (default: the checkpoint's setting)")
+                    help="refine in both directions and average (default: the manifest's for shipped weights, "
+                         "else the checkpoint's setting)")
     ap.add_argument("--subpixel", action="store_true",
                     help="also DeepMatcher with its matches refined photometrically at full resolution "
                          "(dm_vo.matchers.subpixel; an option of the VO, off by default), as deepmatcher+subpixel")
@@ -102,8 +104,10 @@ def _run(args: argparse.Namespace) -> int:
         from dm_vo.atomic import write_text_atomic
         from dm_vo.viz.plots import write_recall_curves
 
+        net = getattr(matchers.get("deepmatcher"), "model", None)
         meta = {"checkpoint": args.checkpoint, "size": args.size, "results": results, "bootstrap": comparison,
-                "fine_passes": args.fine_passes, "symmetric_fine": args.symmetric_fine}
+                "fine_passes": net.config.fine_passes if net is not None else None,
+                "symmetric_fine": net.config.symmetric_fine if net is not None else None}
         write_text_atomic(args.out, json.dumps(meta, indent=2, default=float))
         write_text_atomic(Path(args.out).with_suffix(".md"), md + "\n")
         write_recall_curves(results, Path(args.out))

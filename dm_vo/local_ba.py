@@ -6,7 +6,7 @@ every keyframe edge it makes (new keyframe against its reference and the recent 
 keyframes), makes one landmark per track and solves, with Levenberg-Marquardt:
 
 - a ``GenericProjectionFactorCal3_S2`` per observation (keypoints undistorted into the pinhole camera), Cauchy or
-  Huber kernel, ``sigma_px``;
+  Huber kernel, ``sigma_px`` times the keyframe's ``sigma_scale`` (the frontend widens it for blurred keyframes);
 - for RGB-D, a ``RangeFactor3D`` per observation with valid depth (camera centre to landmark distance = depth x ray
   length), sigma ``depth_sigma`` x z^2 (depth-camera noise grows with the square of the depth), same kernel;
 - a tight prior on every fixed pose: the keyframes outside the window that see its landmarks, or, when there are
@@ -65,6 +65,11 @@ class LocalBAConfig:
     kernel: str = "cauchy"  # cauchy | huber (cauchy: redescending, a wrong match inside the gates pulls less)
     kernel_k: float = 1.0  # on the whitened residual (sigma units)
     sigma_px: float = 1.0  # projection noise
+    # Blurred keyframes, RGB-D runs: their projection sigma is sigma_px x (median / own sharpness) ** blur_sigma_power,
+    # at most blur_sigma_max (sharpness: variance of the Laplacian, median over the recent keyframes; 0 = off;
+    # monocular runs keep sigma_px: there it raised the error, synthetic 0.20 % -> 0.40 % of the path)
+    blur_sigma_power: float = 1.0  # session 15, SIFT RGB-D: synthetic seed 3 3.65 -> 3.48 mm, TUM fr1 xyz 6.30 -> 6.04
+    blur_sigma_max: float = 4.0
     depth_sigma: float = 0.003  # RGB-D depth noise at 1 m (metres), scaled by z^2
     min_tri_angle_deg: float = 1.0  # monocular landmark initialisation
     init_gate_px: float = 15.0  # observations reprojecting worse than this at the start are left out
@@ -95,6 +100,7 @@ class LocalBAConfig:
     RANGES: ClassVar[dict] = {  # checked by dm_vo.config_merge.merge_config
         "window": at_least(2), "cell_px": POSITIVE, "merge_px": NON_NEGATIVE, "min_views": at_least(2),
         "max_landmarks": at_least(1), "kernel": one_of("cauchy", "huber"), "kernel_k": POSITIVE, "sigma_px": POSITIVE,
+        "blur_sigma_power": NON_NEGATIVE, "blur_sigma_max": at_least(1.0),
         "depth_sigma": POSITIVE, "min_tri_angle_deg": NON_NEGATIVE, "init_gate_px": POSITIVE, "outlier_px": POSITIVE,
         "gate_shrink": above(1.0),
         "max_iters": at_least(1), "rel_error_tol": POSITIVE, "min_observations": at_least(3),
@@ -176,14 +182,18 @@ class LocalBA:
         self._order: list[int] = []  # keyframe ids, oldest first (only the window and newer context)
         self._intr: dict[int, Intrinsics] = {}
         self._depth: dict[int, np.ndarray] = {}
+        self._sigma_scale: dict[int, float] = {}
         self._pairs: list[tuple[int, int, np.ndarray, np.ndarray]] = []
         self.runs = 0
         self.last: LocalBAResult | None = None  # the latest solve (for figures and diagnostics)
 
-    def add_keyframe(self, kf_id: int, intrinsics: Intrinsics, depth: np.ndarray | None = None) -> None:
-        """Register a new keyframe (its dense metric depth when the run has depth)."""
+    def add_keyframe(self, kf_id: int, intrinsics: Intrinsics, depth: np.ndarray | None = None,
+                     sigma_scale: float = 1.0) -> None:
+        """Register a new keyframe (its dense metric depth when the run has depth; ``sigma_scale`` multiplies the
+        projection sigma of its observations)."""
         kf_id = int(kf_id)
         self._intr[kf_id] = intrinsics
+        self._sigma_scale[kf_id] = float(sigma_scale)
         if depth is not None:
             self._depth[kf_id] = depth
         if kf_id not in self._order:
@@ -206,7 +216,7 @@ class LocalBA:
         self._pairs = [p for p in self._pairs if p[0] in window or p[1] in window]
         used = window | {p[0] for p in self._pairs} | {p[1] for p in self._pairs}
         self._order = [k for k in self._order if k in window]
-        for d in (self._depth, self._intr):
+        for d in (self._depth, self._intr, self._sigma_scale):
             for k in [k for k in d if k not in used and k not in window]:
                 del d[k]
 
@@ -390,7 +400,8 @@ class LocalBA:
         k_eff = cfg.kernel_k * widen
         g = gtsam.NonlinearFactorGraph()
         v = gtsam.Values()
-        proj_noise = _robust(cfg.kernel, k_eff, gtsam.noiseModel.Isotropic.Sigma(2, cfg.sigma_px))
+        proj_noise = {i: _robust(cfg.kernel, k_eff, gtsam.noiseModel.Isotropic.Sigma(
+            2, cfg.sigma_px * self._sigma_scale.get(i, 1.0))) for i in self._intr}
         cal = {i: gtsam.Cal3_S2(k.fx, k.fy, 0.0, k.cx, k.cy) for i, k in self._intr.items()}
         for k in fixed + opt:
             v.insert(_x(k), gtsam.Pose3(poses[k]))
@@ -416,7 +427,7 @@ class LocalBA:
         range_noise: dict[int, object] = {}
         for m in np.flatnonzero(use):
             i, j = int(img[m]), int(trk[m])
-            g.push_back(gtsam.GenericProjectionFactorCal3_S2(uvu[m], proj_noise, _x(i), _l(j), cal[i]))
+            g.push_back(gtsam.GenericProjectionFactorCal3_S2(uvu[m], proj_noise[i], _x(i), _l(j), cal[i]))
             if z[m] > 0:
                 b = int(s_bin[m])
                 noise = range_noise.get(b)

@@ -442,7 +442,8 @@ def _summary(report: FrontendReport, n: int, elapsed: float, io: Timings, matche
                   "rejected_loops": int(getattr(report.graph, "rejected_loops", 0))},
         "smoothing": {"enabled": traj.unsmoothed_poses is not None},  # motion prior (dm_vo.tracking.smoothing)
         "local_ba": {"enabled": report.local_ba, "runs": s.get("local_ba_runs", 0),
-                     "local_map_tracked": s.get("local_map_tracked", 0)},  # frames posed from the window's landmarks
+                     "local_map_tracked": s.get("local_map_tracked", 0),  # frames posed from the window's landmarks
+                     "blurred_keyframes": s.get("blurred_keyframes", 0)},  # keyframes whose projection sigma was widened
         # readout of the camera's rolling shutter (0: global shutter) and the frames rectified with their velocity
         "rolling_shutter": {"readout_ms": s["rolling_shutter_ms"], "frames": s["rolling_shutter_frames"]},
     }

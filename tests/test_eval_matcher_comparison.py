@@ -159,6 +159,8 @@ def test_build_matchers_adds_deepmatcher_with_the_photometric_refinement(tmp_pat
     ckpt = save_checkpoint(tmp_path / "tiny.pt", net)
     matchers = build_matchers(str(ckpt), (96, 64), baselines=False, subpixel=True)
     assert list(matchers) == ["deepmatcher", "deepmatcher+subpixel"]
+    cfg = matchers["deepmatcher"].model.config  # not shipped weights: the file's own inference settings
+    assert (cfg.fine_passes, cfg.symmetric_fine) == (net.config.fine_passes, net.config.symmetric_fine)
     rng = np.random.default_rng(3)
     a = cv2.normalize(cv2.GaussianBlur(rng.uniform(0, 255, (128, 192)).astype(np.float32), (0, 0), 2.0), None, 0, 255,
                       cv2.NORM_MINMAX).astype(np.uint8)
@@ -166,3 +168,16 @@ def test_build_matchers_adds_deepmatcher_with_the_photometric_refinement(tmp_pat
     plain, refined = (m.match(a, b) for m in matchers.values())
     assert np.array_equal(plain.kpts0, refined.kpts0) and len(plain) == len(refined) > 0
     assert not np.array_equal(plain.kpts1, refined.kpts1)
+
+
+def test_build_matchers_measures_shipped_weights_as_the_vo_runs_them(capsys) -> None:
+    from dm_vo.eval.matcher_comparison import build_matchers
+    from matcher.weights import default_preset, shipped_inference, shipped_weights
+
+    file = shipped_weights(default_preset())
+    inference = shipped_inference(default_preset())
+    cfg = build_matchers(str(file), (96, 64), baselines=False)["deepmatcher"].model.config
+    assert (cfg.fine_passes, cfg.symmetric_fine) == (inference["fine_passes"], inference["symmetric_fine"])
+    assert "--fine-passes 1 --no-symmetric-fine" in capsys.readouterr().err
+    cfg = build_matchers(str(file), (96, 64), baselines=False, fine_passes=1, symmetric_fine=False)["deepmatcher"]
+    assert (cfg.model.config.fine_passes, cfg.model.config.symmetric_fine) == (1, False)

@@ -130,6 +130,36 @@ def test_twenty_percent_outliers_move_it_less_than_a_millimetre(depth):
     assert max_err(dirty, gt) < 1e-3
 
 
+def _window_with_one_noisy_keyframe(sigma_scale: float, seed: int, noisy: int = 5) -> tuple[float, float]:
+    """Keyframe ``noisy``'s keypoints are placed with 1 px noise (a blurred image), the others with 0.05 px; returns
+    the largest position error of the other optimised keyframes and that keyframe's own error."""
+    gt, X = gt_poses(), scene()
+    rng = np.random.default_rng(seed)
+    ba = LocalBA(LocalBAConfig(window=8))
+    proj = [project(T, X) for T in gt]
+    for k in range(N_KF):
+        ba.add_keyframe(k, INTR, None, sigma_scale if k == noisy else 1.0)
+        for a in (k - 1, k - 2, k - 3):
+            if a < 0:
+                continue
+            vis = proj[a][1] & proj[k][1]
+            ka = proj[a][0][vis] + rng.normal(0, 1.0 if a == noisy else 0.05, (vis.sum(), 2))
+            kb = proj[k][0][vis] + rng.normal(0, 1.0 if k == noisy else 0.05, (vis.sum(), 2))
+            ba.add_pair(a, k, ka, kb)
+    res = ba.optimize(perturbed(gt))
+    others = max(float(np.linalg.norm(P[:3, 3] - gt[k][:3, 3])) for k, P in res.poses.items() if k != noisy)
+    return others, float(np.linalg.norm(res.poses[noisy][:3, 3] - gt[noisy][:3, 3]))
+
+
+def test_a_keyframes_sigma_scale_lowers_the_pull_of_its_observations():
+    """A wider projection sigma on the noisy keyframe (what the blur sigma gives a blurred keyframe) leaves the
+    other keyframes closer to the truth, and the noisy one no worse."""
+    plain = [_window_with_one_noisy_keyframe(1.0, seed) for seed in range(3)]
+    wide = [_window_with_one_noisy_keyframe(4.0, seed) for seed in range(3)]
+    assert np.mean([w[0] for w in wide]) < 0.8 * np.mean([p[0] for p in plain])
+    assert np.mean([w[1] for w in wide]) <= 1.05 * np.mean([p[1] for p in plain])
+
+
 def test_monocular_gauge_and_scale_stay_fixed_without_context():
     """Only the window (no older keyframe): the first pose is fixed and its distance to the second held, so the
     scale of the map cannot change while the second keyframe's rotation and direction are refined."""
@@ -170,6 +200,7 @@ def test_window_state_is_bounded_and_old_pairs_forgotten():
     assert res is not None and sorted(res.poses) == [7, 8, 9]
     assert all(p[0] >= 6 or p[1] >= 7 for p in ba._pairs)  # only pairs that touch the window remain
     assert set(ba._depth) <= set(range(4, N_KF)) and ba._order == [7, 8, 9]
+    assert set(ba._sigma_scale) == set(ba._intr)  # the keyframes' sigma factors are forgotten with them
 
 
 def test_bad_kernel_is_rejected():
@@ -196,7 +227,14 @@ def test_frontend_with_local_ba_lowers_the_ate_of_a_synthetic_sequence():
         assert (fe.stats["local_ba_runs"] > 0) == on and ("local_ba" in fe.timings) == on
         assert bool(fe.graph._ba) == on
         assert (fe.stats.get("local_map_tracked", 0) > 0) == on  # tracking frames against the window's landmarks
+        assert (fe.stats.get("blurred_keyframes", 0) > 0) == on  # the bursts' blurred keyframes weigh less
     assert out[True] < 0.8 * out[False]  # measured: 7.0 mm -> 5.0 mm
+    # The same frames without depth: a monocular run keeps sigma_px for every keyframe (blur sigma is RGB-D only).
+    from dataclasses import replace
+
+    fe = Frontend(create_matcher("sift", contrast_threshold=0.01), local_ba=LocalBAConfig(enabled=True))
+    drive(fe, [replace(f, depth=None) for f in frames])
+    assert fe.mono and fe.stats["local_ba_runs"] > 0 and fe.stats["blurred_keyframes"] == 0
 
 
 def test_monocular_and_rgbd_runs_get_local_ba_by_default():

@@ -12,7 +12,8 @@ from matcher import MatcherError, load_model
 from matcher.checkpoint import FORMAT, FORMAT_VERSION, checkpoint_dict, load_checkpoint, save_checkpoint
 from matcher.config import load_preset
 from matcher.model import DeepMatcher
-from matcher.weights import read_manifest, register_weights, shipped_inference, shipped_weights
+from matcher.weights import (read_manifest, register_weights, shipped_inference, shipped_inference_for_file,
+                             shipped_weights)
 
 SMALL = dict(stem_dim=8, backbone_widths=[8, 16, 32], coarse_dim=32, fine_dim=16, num_units=1, fine_units=1,
              fine_head_dim=32, resolution=[96, 64])
@@ -110,6 +111,19 @@ def test_manifest_inference_settings(tmp_path):
     manifest.write_text(json.dumps(data))
     with pytest.raises(MatcherError, match="'inference' must be an object"):
         shipped_inference("deepmatcher-cpu", manifest)
+
+
+def test_a_copy_of_shipped_weights_is_recognised_by_its_content(tmp_path):
+    manifest = tmp_path / "weights" / "manifest.json"
+    manifest.parent.mkdir()
+    save_checkpoint(manifest.parent / "cpu.pt", small_net())
+    register_weights("deepmatcher-cpu", manifest.parent / "cpu.pt", path=manifest, inference={"fine_passes": 2})
+    copy = tmp_path / "elsewhere.pt"
+    copy.write_bytes((manifest.parent / "cpu.pt").read_bytes())
+    assert shipped_inference_for_file(copy, manifest) == ("deepmatcher-cpu", {"fine_passes": 2})
+    other = save_checkpoint(tmp_path / "candidate.pt", small_net())
+    assert shipped_inference_for_file(other, manifest) is None
+    assert shipped_inference_for_file(tmp_path / "missing.pt", manifest) is None
 
 
 def test_shipped_weights_load_with_the_manifests_inference_settings_under_the_callers():

@@ -10,7 +10,7 @@ import pytest
 
 from dm_vo.geometry.scale import SparseDepth
 from dm_vo.local_ba import LocalBAConfig
-from dm_vo.tracking.local_ba_hook import LocalBAHook, merge_sparse
+from dm_vo.tracking.local_ba_hook import BlurSigma, LocalBAHook, merge_sparse, sharpness
 
 
 def test_merge_sparse_takes_refined_points_and_rescales_the_rest():
@@ -26,6 +26,27 @@ def test_merge_sparse_takes_refined_points_and_rescales_the_rest():
     np.testing.assert_allclose(merged.lookup(refined_uv, 0.01), 1.25 * z[:20])
     _, r_none = merge_sparse(old, rng.uniform(1000, 1100, (10, 2)), np.ones(10), radius=1.5)
     assert r_none == 1.0  # nothing in common: no rescale
+
+
+def test_blur_sigma_widens_blurred_keyframes_against_the_recent_median():
+    import cv2
+
+    rng = np.random.default_rng(0)
+    sharp = cv2.GaussianBlur(rng.uniform(0, 255, (120, 160)).astype(np.float32), (0, 0), 1.0).astype(np.uint8)
+    blurred = cv2.blur(sharp, (9, 1))  # horizontal motion blur
+    assert sharpness(blurred) < 0.5 * sharpness(sharp)
+    assert sharpness(np.dstack([sharp] * 3)) == pytest.approx(sharpness(sharp), rel=1e-3)  # BGR: its grey image
+    b = BlurSigma(power=1.0, max_scale=4.0)
+    assert [b.sigma_scale(sharp) for _ in range(3)] == [1.0, 1.0, 1.0]
+    s = b.sigma_scale(blurred)
+    assert 1.5 < s <= 4.0
+    assert s == pytest.approx(min(4.0, sharpness(sharp) / sharpness(blurred)))  # median of 3 sharp + 1 blurred
+    assert BlurSigma(power=1.0, max_scale=1.2).sigma_scale(sharp) == 1.0
+    tight = BlurSigma(power=1.0, max_scale=1.2)
+    tight.sigma_scale(sharp), tight.sigma_scale(sharp)
+    assert tight.sigma_scale(blurred) == 1.2  # clipped
+    off = BlurSigma(power=0.0, max_scale=4.0)
+    assert off.sigma_scale(sharp) == off.sigma_scale(blurred) == 1.0
 
 
 def _mono_run(rescale: bool) -> tuple[np.ndarray, list[tuple[int, dict[int, float]]], dict]:

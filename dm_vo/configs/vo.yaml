@@ -146,6 +146,9 @@ loop_closure:
 #   by this after each solve (2.5: 15 -> 6 -> 3 px, three solves). rescale_frames: monocular, a keyframe whose
 #   sparse structure takes the refined landmarks rescales the frames already tracked against it by the same depth
 #   ratio.
+#   blur_sigma_power: in RGB-D runs a blurred keyframe's projection sigma is sigma_px x (median / own sharpness) **
+#   this, at most blur_sigma_max (sharpness: variance of the Laplacian; median over the last 30 keyframes; 0 = off;
+#   monocular runs keep sigma_px, where it measured worse).
 #   track_local_map: tracking frames take their pose from the latest window's landmarks seen by their keyframe
 #   (dm_vo.tracking.local_map: PnP RANSAC at track_reproj_px, then a motion-only refinement in GTSAM, track_sigma_px,
 #   Cauchy track_kernel_k, track_max_iters); matches without a landmark keep the keyframe's own structure
@@ -162,6 +165,8 @@ local_ba:
   kernel: cauchy
   kernel_k: 1.0
   sigma_px: 1.0
+  blur_sigma_power: 1.0
+  blur_sigma_max: 4.0
   depth_sigma: 0.003
   min_tri_angle_deg: 1.0
   init_gate_px: 15.0

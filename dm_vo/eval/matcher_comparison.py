@@ -87,10 +87,30 @@ def apply_refinement_options(model, fine_passes: int | None, symmetric_fine: boo
         model.config = replace(model.config, **changes)  # re-validated by MatcherConfig.__post_init__
 
 
+def _shipped_defaults(checkpoint: str, fine_passes: int | None,
+                      symmetric_fine: bool | None) -> tuple[int | None, bool | None]:
+    """Shipped weights are measured with the manifest's refinement settings (what the VO and ``dm-vo match`` run
+    them with), not the file's training-time ones, unless the caller sets them; a note on stderr says which."""
+    from matcher.weights import shipped_inference_for_file
+
+    found = shipped_inference_for_file(checkpoint)
+    if found is None:
+        return fine_passes, symmetric_fine
+    preset, inference = found
+    if fine_passes is None:
+        fine_passes = inference.get("fine_passes")
+    if symmetric_fine is None:
+        symmetric_fine = inference.get("symmetric_fine")
+    print(f"{checkpoint}: the shipped {preset} weights, measured with fine_passes {fine_passes}, symmetric_fine "
+          f"{symmetric_fine} (the paper's single pass: --fine-passes 1 --no-symmetric-fine)", file=sys.stderr)
+    return fine_passes, symmetric_fine
+
+
 def build_matchers(checkpoint: str | None, size: tuple[int, int] | None, baselines: bool = True, xfeat: bool = True,
                    fine_passes: int | None = None, symmetric_fine: bool | None = None,
                    subpixel: bool = False) -> dict[str, Matcher]:
-    """DeepMatcher from ``checkpoint`` (training run .pt or shipped weights) at network input ``size`` (W, H), and
+    """DeepMatcher from ``checkpoint`` (training run .pt or shipped weights, the latter with the manifest's
+    refinement settings where ``fine_passes`` / ``symmetric_fine`` are None) at network input ``size`` (W, H), and
     the SIFT / ORB / XFeat+LighterGlue baselines (XFeat skipped with a note on stderr where it is not installed).
     ``subpixel``: DeepMatcher a second time, its matches refined photometrically (``dm_vo.matchers.subpixel``, an
     option of the VO adapter, off by default), as ``deepmatcher+subpixel``."""
@@ -101,6 +121,7 @@ def build_matchers(checkpoint: str | None, size: tuple[int, int] | None, baselin
         from matcher.train.export import load_any
 
         model = load_any(checkpoint)
+        fine_passes, symmetric_fine = _shipped_defaults(checkpoint, fine_passes, symmetric_fine)
         apply_refinement_options(model, fine_passes, symmetric_fine)
         matchers[REFERENCE] = DeepMatcherEval(model, size)
         if subpixel:

@@ -5,9 +5,11 @@ frames between keyframes take their pose from the latest window's landmarks (``d
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import replace
 from typing import Callable, Iterable
 
+import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -43,7 +45,9 @@ class LocalBAHook:
         self.local_map = LocalMap(cfg.track_assoc_px) if cfg.track_local_map else None
         self.track_cfg = LocalMapTrackingConfig(cfg.track_min_landmarks, cfg.track_assoc_px, cfg.track_reproj_px,
                                                 cfg.track_sigma_px, cfg.track_kernel_k, cfg.track_max_iters)
+        self._blur = BlurSigma(cfg.blur_sigma_power, cfg.blur_sigma_max)
         stats.setdefault("local_map_tracked", 0)
+        stats.setdefault("blurred_keyframes", 0)
 
     def set_mode(self, mono: bool | None) -> None:
         """The run's mode (None: not known yet): active when enabled, or in a monocular / RGB-D run with the config's
@@ -60,7 +64,10 @@ class LocalBAHook:
     def add_keyframe(self, kf: Keyframe) -> None:
         if not self.active:
             return
-        self.ba.add_keyframe(kf.id, kf.frame.intrinsics, kf.depth)
+        # RGB-D only: in monocular runs (landmarks from triangulation) it raised the error (docs/vo.md)
+        scale = self._blur.sigma_scale(kf.frame.image) if not self.mono else 1.0
+        self.stats["blurred_keyframes"] += int(scale > 1.0)
+        self.ba.add_keyframe(kf.id, kf.frame.intrinsics, kf.depth, scale)
 
     def add_edge(self, i: int, j: int, rel: Relative) -> None:
         """The edge's geometric inliers: PnP's, plus the essential matrix's (monocular PnP only sees matches that
@@ -130,6 +137,29 @@ class LocalBAHook:
             return rel
         self.stats["local_map_tracked"] += 1
         return replace(rel, T_kc=r.T_kc, rms_px=r.rms_px)
+
+
+class BlurSigma:
+    """Projection-sigma factor of a keyframe from its sharpness against the recent keyframes' median: a blurred
+    image places its keypoints less well (along the motion), so its observations pull less in the window."""
+
+    def __init__(self, power: float, max_scale: float, history: int = 30):
+        self.power, self.max_scale = power, max_scale
+        self._recent: deque[float] = deque(maxlen=history)
+
+    def sigma_scale(self, image: np.ndarray) -> float:
+        if self.power <= 0:
+            return 1.0
+        s = sharpness(image)
+        self._recent.append(s)
+        med = float(np.median(self._recent))
+        return float(np.clip((med / max(s, 1e-12)) ** self.power, 1.0, self.max_scale))
+
+
+def sharpness(image: np.ndarray) -> float:
+    """Variance of the Laplacian of the grey image (falls with blur)."""
+    g = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    return float(cv2.Laplacian(g, cv2.CV_32F).var())
 
 
 def merge_sparse(old: SparseDepth, uv: np.ndarray, z: np.ndarray, radius: float) -> tuple[SparseDepth, float]:

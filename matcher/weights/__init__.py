@@ -70,6 +70,20 @@ def shipped_inference(preset: str, path: Path = MANIFEST) -> dict:
     return dict(inference)
 
 
+def shipped_inference_for_file(file: str | os.PathLike, path: Path = MANIFEST) -> tuple[str, dict] | None:
+    """(preset, inference settings) of the manifest entry whose sha256 is ``file``'s (a copy anywhere counts), or
+    None when ``file`` is not shipped weights (a training checkpoint or a candidate export)."""
+    data = read_manifest(path)
+    entries = {k: v for k, v in data.items() if isinstance(v, dict) and "sha256" in v}
+    if not entries or not Path(file).is_file():
+        return None
+    digest = sha256_file(Path(file))
+    for preset, entry in entries.items():
+        if entry["sha256"] == digest:
+            return preset, shipped_inference(preset, path)
+    return None
+
+
 def register_weights(preset: str, file: str | os.PathLike, make_default: bool = False, path: Path = MANIFEST,
                      inference: dict | None = None) -> dict:
     """Add (or replace) the manifest entry for ``preset`` -> ``file`` (a file inside this folder); atomic write.
