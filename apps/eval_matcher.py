@@ -80,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from dm_vo.eval.matcher_comparison import TUM_WIDE_GAPS, build_matchers, evaluate_sets, report
+    from dm_vo.eval.matcher_comparison import REFERENCE, TUM_WIDE_GAPS, build_matchers, evaluate_sets, report
     from dm_vo.output_guard import check_output, json_with_keys
 
     if args.out:
@@ -104,7 +104,7 @@ def _run(args: argparse.Namespace) -> int:
         from dm_vo.atomic import write_text_atomic
         from dm_vo.viz.plots import write_recall_curves
 
-        net = getattr(matchers.get("deepmatcher"), "model", None)
+        net = getattr(matchers.get(REFERENCE), "model", None)
         meta = {"checkpoint": args.checkpoint, "size": args.size, "results": results, "bootstrap": comparison,
                 "fine_passes": net.config.fine_passes if net is not None else None,
                 "symmetric_fine": net.config.symmetric_fine if net is not None else None}

@@ -10,7 +10,8 @@ import pytest
 
 from dm_vo.geometry.scale import SparseDepth
 from dm_vo.local_ba import LocalBAConfig
-from dm_vo.tracking.local_ba_hook import BlurSigma, LocalBAHook, merge_sparse, sharpness
+from dm_vo.tracking.gate import sharpness
+from dm_vo.tracking.local_ba_hook import BlurSigma, LocalBAHook, merge_sparse
 
 
 def test_merge_sparse_takes_refined_points_and_rescales_the_rest():

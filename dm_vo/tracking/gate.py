@@ -50,7 +50,7 @@ class FrameGate:
         small = cv2.resize(gray, (160, max(1, round(160 * gray.shape[0] / gray.shape[1]))), interpolation=cv2.INTER_AREA)
         if float(small.std()) < self.cfg.blank_std:
             return "blank frame"
-        sharp = float(cv2.Laplacian(gray, cv2.CV_32F).var())
+        sharp = sharpness(gray)
         hist = self._blur_hist
         if len(hist) >= 5 and sharp < self.cfg.blur_ratio * float(np.median(hist)):
             return "blurred frame"
@@ -58,3 +58,10 @@ class FrameGate:
         if len(hist) > 30:
             hist.pop(0)
         return ""
+
+
+def sharpness(image: np.ndarray) -> float:
+    """Variance of the Laplacian of the grey image (falls with blur): the blur gate's measure, and the local BA's
+    for widening a blurred keyframe's sigma (``dm_vo.tracking.local_ba_hook.BlurSigma``)."""
+    g = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    return float(cv2.Laplacian(g, cv2.CV_32F).var())

@@ -9,7 +9,6 @@ from collections import deque
 from dataclasses import replace
 from typing import Callable, Iterable
 
-import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -20,6 +19,7 @@ from dm_vo.geometry.two_view import normalize_points
 from dm_vo.graph import PoseGraph, sigmas_from_inliers
 from dm_vo.local_ba import LocalBA, LocalBAConfig
 from dm_vo.tracking.config import FrontendConfig
+from dm_vo.tracking.gate import sharpness
 from dm_vo.tracking.keyframes import Keyframe, structure_depth
 from dm_vo.tracking.local_map import LocalMap, LocalMapTrackingConfig, track
 from dm_vo.tracking.relative_pose import Relative
@@ -154,12 +154,6 @@ class BlurSigma:
         self._recent.append(s)
         med = float(np.median(self._recent))
         return float(np.clip((med / max(s, 1e-12)) ** self.power, 1.0, self.max_scale))
-
-
-def sharpness(image: np.ndarray) -> float:
-    """Variance of the Laplacian of the grey image (falls with blur)."""
-    g = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-    return float(cv2.Laplacian(g, cv2.CV_32F).var())
 
 
 def merge_sparse(old: SparseDepth, uv: np.ndarray, z: np.ndarray, radius: float) -> tuple[SparseDepth, float]:
