@@ -21,6 +21,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--overwrite", action="store_true",
                    help="train into --out even if it is not an earlier dm-vo train run (its files are overwritten)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt (exact resume)")
+    p.add_argument("--carry", default=None, metavar="FILE",
+                   help="continue a run from its carry file (python -m matcher.train.carry OUT/last.pt FILE) on a "
+                   "machine without OUT/last.pt: its weights, step and best score, fresh AdamW moments")
     p.add_argument("--max-steps", type=positive_int, default=None, help="stop at this global step (default optim.total_steps)")
     p.add_argument("--time-budget", type=positive_float, default=None, metavar="MIN", help="stop after this many minutes")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -38,10 +41,10 @@ def run(args: argparse.Namespace) -> int:
 
     cfg = load_train_config(args.config, parse_set(args.set))
     out = Path(args.out) if args.out else Path("runs") / Path(args.config).stem
-    check_output(out, "train", inputs=[args.config], overwrite=args.overwrite)
+    check_output(out, "train", inputs=[args.config] + ([args.carry] if args.carry else []), overwrite=args.overwrite)
     ddp.init_from_env()
     try:
-        tr = Trainer(cfg, out, resume=args.resume)
+        tr = Trainer(cfg, out, resume=args.resume, carry=args.carry)
         if tr.is_main:
             update_marker(out, "train", TRAIN_FILES)
         tr.log(f"model {cfg.model.preset}: {sum(p.numel() for p in tr.model.parameters()) / 1e6:.2f} M params on "

@@ -14,6 +14,10 @@
 #       --size 320x240 --seed $s --textures photos --speed 0.5 --turn-rate 60 --objects 16 --quiet; done
 #   python -m apps.cli train --config configs/train_cpu_long.yaml --out runs/cpu_long --time-budget 150
 #   (each later session: the same command with --resume; the data order is a function of the step)
+#   On another machine (no runs/cpu_long/last.pt): at the end of each session
+#   python -m matcher.train.carry runs/cpu_long/last.pt carry/cpu_long.pt (committed), and the next session
+#   python -m apps.cli train --config configs/train_cpu_long.yaml --out runs/cpu_long --carry carry/cpu_long.pt \
+#       --time-budget 150 (session 16: the session-15 checkpoint was lost with its machine; restarted from step 0)
 #   python -m matcher.train.export runs/cpu_long/last.pt --name deepmatcher-cpu-long-c1 --weights-dir /tmp/export
 model:
   preset: deepmatcher-cpu

@@ -295,7 +295,7 @@ def test_subprocess_exit_codes_and_no_traceback(in_world):
 
 def test_sigterm_mid_run_leaves_no_output_and_no_temporary(world, tmp_path):
     src = tmp_path / "long"
-    assert main(["synth", str(src), "--frames", "40", "--size", "96x72", "--textures", "procedural", "--quiet"]) == 0
+    assert main(["synth", str(src), "--frames", "150", "--size", "96x72", "--textures", "procedural", "--quiet"]) == 0
     p = _cli("run", str(src), "--out", "res", "--no-progress", "--matcher", "sift", "--config",
              str(world / "slow.yaml"), cwd=tmp_path)
     deadline = time.time() + 90

@@ -69,6 +69,7 @@ class OptimSection:
     min_lr_ratio: float = 0.05
     step_every: int = 10000
     gamma: float = 0.5
+    carry_warmup_steps: int = 20  # lr ramp after a run continues from a carry file (fresh AdamW moments)
 
 
 @dataclass

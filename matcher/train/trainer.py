@@ -74,11 +74,20 @@ def load_model_state(path: str | Path) -> dict:
     raise MatcherError(f"{p}: not a DeepMatcher checkpoint (no state dict found)")
 
 
-def lr_lambda(cfg: TrainConfig):
-    """Multiplier of the base lr at a step: linear warm-up from warmup_start, then cosine / step halving / constant."""
+def lr_lambda(cfg: TrainConfig, rewarm_from: int | None = None):
+    """Multiplier of the base lr at a step: linear warm-up from warmup_start, then cosine / step halving / constant.
+
+    ``rewarm_from``: the step a run continued from a carry file (fresh AdamW moments); the multiplier ramps up again
+    from ``warmup_start`` over ``optim.carry_warmup_steps`` steps after it."""
     o = cfg.optim
 
     def f(step: int) -> float:
+        if rewarm_from is not None and rewarm_from <= step < rewarm_from + o.carry_warmup_steps:
+            ramp = o.warmup_start + (1.0 - o.warmup_start) * (step - rewarm_from) / o.carry_warmup_steps
+            return ramp * schedule(step)
+        return schedule(step)
+
+    def schedule(step: int) -> float:
         if step < o.warmup_steps:
             return o.warmup_start + (1.0 - o.warmup_start) * step / max(1, o.warmup_steps)
         s = step - o.warmup_steps
@@ -239,7 +248,8 @@ def save_atomic(obj: dict, path: Path) -> None:
 class Trainer:
     """Owns model, optimiser, schedule, data and logging for one run directory."""
 
-    def __init__(self, cfg: TrainConfig, out: str | Path, resume: bool = False, log=None) -> None:
+    def __init__(self, cfg: TrainConfig, out: str | Path, resume: bool = False, log=None,
+                 carry: str | Path | None = None) -> None:
         self.cfg = cfg
         self.out = Path(out)
         self.rank, self.world = ddp.rank(), ddp.world_size()
@@ -264,6 +274,7 @@ class Trainer:
                                   coarse_only_sources=set(cfg.train.coarse_only_sources))
         self.wrapped = ddp.wrap(self.step_mod, self.device) if self.world > 1 else self.step_mod
         self.opt = make_optimizer(self.model, cfg)
+        self.rewarm_from: int | None = None  # the step a carry file was taken up at (see matcher.train.carry)
         self.sched = torch.optim.lr_scheduler.LambdaLR(self.opt, lr_lambda(cfg))
         self.autocast = autocast_factory(self.device, cfg.train.amp)
         amp = "bf16" if cfg.train.amp == "auto" else cfg.train.amp
@@ -274,8 +285,13 @@ class Trainer:
         self.best_step = -1
         self.mix: DataMix | None = None
         self.val: dict[str, list[dict]] = {}
+        if resume and carry:
+            raise MatcherError("--resume and --carry: pick one (--resume continues OUT/last.pt exactly, --carry a "
+                               "carry file on a machine without it)")
         if resume:
             self.load(self.out / "last.pt")
+        elif carry:
+            self.take_up_carry(carry)
 
     def log(self, s: str) -> None:
         if self.is_main:
@@ -294,6 +310,7 @@ class Trainer:
             "ema": self.ema.state_dict() if self.ema else None,
             "best_score": self.best_score,
             "best_step": self.best_step,
+            "rewarm_from": self.rewarm_from,
             "preset": self.cfg.model.preset,
             "preset_overrides": dict(self.cfg.model.overrides or {}),
             "train_config": json.loads(json.dumps(config_to_dict(self.cfg), default=str)),
@@ -324,9 +341,8 @@ class Trainer:
         self.model.load_state_dict(ck["model"])
         self.opt.load_state_dict(ck["optimizer"])
         self.sched.load_state_dict(ck["scheduler"])
-        self.sched.lr_lambdas = [lr_lambda(self.cfg)] * len(self.opt.param_groups)  # a changed schedule applies
-        for g, lam in zip(self.opt.param_groups, self.sched.lr_lambdas):
-            g["lr"] = g["initial_lr"] * lam(self.sched.last_epoch)
+        self.rewarm_from = ck.get("rewarm_from")
+        self._apply_schedule()
         self.scaler.load_state_dict(ck["scaler"]) if ck.get("scaler") else None
         torch.set_rng_state(ck["rng_torch"])
         if self.ema is not None:
@@ -338,6 +354,39 @@ class Trainer:
         self.best_score = float(ck.get("best_score", -1.0))
         self.best_step = int(ck.get("best_step", -1))
         self.log(f"resumed from {path} at step {self.step} (best score {self.best_score:.4f} @ {self.best_step})")
+
+    def _apply_schedule(self) -> None:
+        """Install the config's schedule (a changed one applies on resume) and set the lr of the current step."""
+        self.sched.lr_lambdas = [lr_lambda(self.cfg, self.rewarm_from)] * len(self.opt.param_groups)
+        for g, lam in zip(self.opt.param_groups, self.sched.lr_lambdas):
+            g["lr"] = g["initial_lr"] * lam(self.sched.last_epoch)
+
+    def take_up_carry(self, path: str | Path) -> None:
+        """Continue a run from its carry file: weights, step and EMA count from it, fresh AdamW moments."""
+        from matcher.train.carry import read_carry
+
+        ck = read_carry(path)
+        mine = (self.cfg.model.preset, dict(self.cfg.model.overrides or {}))
+        theirs = (ck["preset"], dict(ck.get("preset_overrides") or {}))
+        if mine != theirs:
+            raise MatcherError(f"{path}: carry of preset {theirs[0]} {theirs[1] or ''} but the config trains "
+                               f"{mine[0]} {mine[1] or ''}; pass the config the run was started with")
+        weights = {k: (t.float() if t.is_floating_point() else t) for k, t in ck["weights"].items()}
+        try:
+            self.model.load_state_dict(weights)
+        except RuntimeError as e:
+            raise MatcherError(f"{path}: weights do not fit the model ({str(e).splitlines()[0]})") from None
+        if self.ema is not None:
+            self.ema = ModelEMA(self.model, self.cfg.train.ema_decay)
+            self.ema.updates = int(ck.get("ema_updates", 0))
+        self.step = int(ck["step"])
+        self.best_score = float(ck.get("best_score", -1.0))
+        self.best_step = int(ck.get("best_step", -1))
+        self.rewarm_from = self.step
+        self.sched.last_epoch = self.step
+        self._apply_schedule()
+        self.log(f"continued from carry {path} at step {self.step} (fresh AdamW moments, lr ramped up again over "
+                 f"{self.cfg.optim.carry_warmup_steps} steps)")
 
     # ---- one step ----------------------------------------------------------------------------------------------
     def generator(self, step: int) -> torch.Generator:
