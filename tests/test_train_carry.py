@@ -89,6 +89,18 @@ def test_carry_cli_and_train_cli(tmp_path, capsys):
     assert cli(["train", "--config", str(cfg_path), "--out", str(tmp_path / "b"), "--max-steps", "3",
                 "--carry", str(tmp_path / "c.pt")]) == 0
     assert torch.load(tmp_path / "b" / "last.pt", weights_only=True)["step"] == 3
-    assert main([str(tmp_path / "missing.pt"), str(tmp_path / "d.pt")]) == 2
+    assert main([str(tmp_path / "missing.pt"), str(tmp_path / "d.pt")]) == 1
     assert "training checkpoint not found" in capsys.readouterr().err
     assert not (tmp_path / "d.pt").exists()
+
+
+def test_committed_carry_files_continue_their_configs():
+    from pathlib import Path
+
+    from matcher.train.config import load_train_config
+
+    root = Path(__file__).resolve().parents[1]
+    for path in sorted((root / "carry").glob("*.pt")):
+        ck = read_carry(path)
+        cfg = load_train_config(root / "configs" / f"train_{path.stem}.yaml")
+        assert ck["preset"] == cfg.model.preset and 0 < ck["step"] < cfg.optim.total_steps, path

@@ -4,7 +4,7 @@ A training checkpoint (``runs/<run>/last.pt``) holds the model, its EMA, the Ada
 the CPU preset, too large to commit every session, and it lives in the git-ignored ``runs/``. When a session ends on
 a machine whose disk does not survive, the run is lost. The carry keeps what a continuation needs and fits in git:
 
-* the EMA weights in half precision (6.7 MB for the CPU preset), which become both the model and the EMA again,
+* the EMA weights in half precision (6.8 MB for the CPU preset), which become both the model and the EMA again,
 * the global step, so the schedule and the data order (functions of seed and step) go on where they stopped,
 * the EMA's update count (its decay stays at the configured value instead of warming up again), the best
   validation score, the preset and the training config it came from.
@@ -29,9 +29,9 @@ import torch
 from matcher.errors import MatcherError
 from matcher.fileio import write_atomic
 from matcher.train.ema import training_weights
+from matcher.train.export import TRAIN_FORMAT
 
 CARRY_FORMAT = "dm-vo-train-carry-1"
-TRAIN_FORMAT = "dm-vo-train-1"
 
 
 def _load(path: Path, what: str) -> dict:
@@ -94,8 +94,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         dst = write_carry(args.checkpoint, args.out)
     except MatcherError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+        print(f"carry: error: {e}", file=sys.stderr)
+        return 1
     ck = read_carry(dst)
     print(f"{dst}: step {ck['step']}, {dst.stat().st_size / 1e6:.1f} MB")
     return 0

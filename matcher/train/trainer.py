@@ -26,6 +26,7 @@ from matcher.errors import MatcherError
 from matcher.train import ddp
 from matcher.train.config import TrainConfig, config_to_dict
 from matcher.train.ema import ModelEMA, training_weights
+from matcher.train.export import TRAIN_FORMAT
 from matcher.train.homography_data import HomographyPairs, PhotoCache, list_photos, split_photos
 from matcher.train.realmv_data import (TeacherConfig, TeacherPairs, read_teacher_index, resolve_photos_root,
                                          split_by_set)
@@ -33,7 +34,7 @@ from matcher.train.rgbd_data import RGBDConfig, RGBDPairs, read_pair_index, scan
 from matcher.train.step import TrainStep, collate
 from matcher.train.validate import evaluate_batches
 
-TRAIN_CKPT_FORMAT = "dm-vo-train-1"
+TRAIN_CKPT_FORMAT = TRAIN_FORMAT  # the checkpoint format export, carry and the trainer share
 
 
 def build_model(cfg: TrainConfig) -> tuple[nn.Module, object]:
@@ -291,6 +292,9 @@ class Trainer:
         if resume:
             self.load(self.out / "last.pt")
         elif carry:
+            if (self.out / "last.pt").is_file():
+                self.log(f"note: {self.out / 'last.pt'} exists; --resume would continue it exactly, --carry "
+                         "starts from the carry file and replaces it")
             self.take_up_carry(carry)
 
     def log(self, s: str) -> None:
