@@ -92,6 +92,16 @@ def test_carry_cli_and_train_cli(tmp_path, capsys):
     assert main([str(tmp_path / "missing.pt"), str(tmp_path / "d.pt")]) == 1
     assert "training checkpoint not found" in capsys.readouterr().err
     assert not (tmp_path / "d.pt").exists()
+    # an OUT that is not an earlier carry file is refused and kept as it was; an earlier carry is replaced
+    (tmp_path / "mine.pt").write_bytes(b"user data")
+    assert main([str(tmp_path / "a" / "last.pt"), str(tmp_path / "mine.pt")]) == 1
+    assert "is not a carry file" in capsys.readouterr().err
+    assert (tmp_path / "mine.pt").read_bytes() == b"user data"
+    assert main([str(tmp_path / "a" / "last.pt"), str(tmp_path / "a" / "last.pt")]) == 1
+    assert torch.load(tmp_path / "a" / "last.pt", weights_only=True)["format"] == "dm-vo-train-1"
+    (tmp_path / "dir").mkdir()
+    assert main([str(tmp_path / "a" / "last.pt"), str(tmp_path / "dir")]) == 1
+    assert main([str(tmp_path / "a" / "last.pt"), str(tmp_path / "c.pt")]) == 0
 
 
 def test_committed_carry_files_continue_their_configs():

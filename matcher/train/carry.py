@@ -67,6 +67,12 @@ def make_carry(train_ckpt: dict) -> dict:
 def write_carry(train_ckpt_path: str | Path, out: str | Path) -> Path:
     """Write the carry of ``runs/<run>/last.pt`` to ``out`` atomically; returns ``out``."""
     src, dst = Path(train_ckpt_path), Path(out)
+    if dst.exists() or dst.is_symlink():
+        try:
+            read_carry(dst)  # only an earlier carry file is replaced, never a file this did not write
+        except MatcherError:
+            raise MatcherError(f"{dst}: exists and is not a carry file; pass a new path for OUT (an earlier "
+                               "carry file there is replaced, anything else is kept)") from None
     ck = _load(src, "training checkpoint")
     if ck.get("format") != TRAIN_FORMAT:
         raise MatcherError(f"{src}: not a training checkpoint (format {ck.get('format')!r}); pass runs/<run>/last.pt")
