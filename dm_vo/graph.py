@@ -270,21 +270,26 @@ class PoseGraph:
             return 0.0
         return float(self._all.error(self._estimate)) + sum(f.error(self._estimate) for f, _, _ in self._ba.values())
 
-    def set_local_ba_edges(self, edges: list[tuple[int, int, np.ndarray, float, float]]) -> None:
-        """Local bundle adjustment results as edges (i, j, T_ij, sigma_rot, sigma_trans): pose_j = pose_i @ T_ij,
-        with the odometry kernel. Each replaces the earlier BA edge of the same pair (a keyframe is in several
+    def set_local_ba_edges(self, edges: list[tuple]) -> None:
+        """Local bundle adjustment results as edges (i, j, T_ij, sigma_rot, sigma_trans[, information]): pose_j =
+        pose_i @ T_ij, with the odometry kernel; an optional [6,6] information (rotation, translation; e.g. a depth
+        ICP's) is added to the sigmas' diagonal one. Each replaces the earlier BA edge of the same pair (a keyframe is in several
         window solves: only the latest counts, not one factor per solve), removed from iSAM2 in the same update.
         They count as odometry in the final batch."""
         self.update()  # pending factors first: the BA factors' iSAM2 indices then come from this update alone
         new = gtsam.NonlinearFactorGraph()
         remove: list[int] = []
         added = []
-        for i, j, T, s_rot, s_t in edges:
+        for i, j, T, s_rot, s_t, *extra in edges:
             key = (int(i), int(j))
             old = self._ba.pop(key, None)
             if old is not None:
                 remove.append(old[2])
-            base = gtsam.noiseModel.Diagonal.Sigmas(np.array([s_rot] * 3 + [s_t] * 3, np.float64))
+            sigmas = np.array([s_rot] * 3 + [s_t] * 3, np.float64)
+            if extra and extra[0] is not None:
+                base = gtsam.noiseModel.Gaussian.Information(np.diag(1.0 / sigmas ** 2) + np.asarray(extra[0]))
+            else:
+                base = gtsam.noiseModel.Diagonal.Sigmas(sigmas)
             meas = gtsam.Pose3(np.asarray(T, np.float64))
             noise = _robust(self.config.robust, self.config.robust_k, base)
             f = gtsam.BetweenFactorPose3(_key(i), _key(j), meas, noise)

@@ -36,6 +36,7 @@ import gtsam
 import numpy as np
 
 from dm_vo.config_merge import NON_NEGATIVE, POSITIVE, above, at_least, one_of
+from dm_vo.geometry.icp import DepthCloud, ICPConfig, align
 from dm_vo.geometry.scale import depth_at
 from dm_vo.geometry.transforms import invert_pose
 from dm_vo.geometry.triangulate import triangulate
@@ -71,6 +72,19 @@ class LocalBAConfig:
     blur_sigma_power: float = 1.0  # session 15, SIFT RGB-D: synthetic seed 3 3.65 -> 3.48 mm, TUM fr1 xyz 6.30 -> 6.04
     blur_sigma_max: float = 4.0
     depth_sigma: float = 0.003  # RGB-D depth noise at 1 m (metres), scaled by z^2
+    # RGB-D: a point-to-plane ICP between the depth images of every keyframe pair with matches
+    # (dm_vo.geometry.icp), a BetweenFactorPose3 on the directions the surfaces constrain (depth does not blur)
+    icp: bool = True
+    icp_effective_points: float = 500.0  # the ICP information counts at most this many independent points
+    icp_max_condition: float = 100.0  # directions constrained this much worse than the best are left to the BA
+    icp_kernel_k: float = 3.0  # Cauchy kernel on the whitened 6-D ICP error
+    icp_max_correction_m: float = 0.03  # an ICP result further than this from the start pose is not used ...
+    icp_max_correction_deg: float = 2.0  # ... nor one rotated further than this
+    icp_min_inlier_fraction: float = 0.5  # ... nor one with fewer source points associated
+    # A pose-graph edge of a keyframe pair whose ICP agrees with the solve (whitened squared error at most this)
+    # adds the ICP information to its sigmas: the edge is then as certain as the surfaces make it
+    icp_consistent_chi2: float = 16.8  # chi-square, 6 degrees of freedom, 99 %
+    icp_edge_sigma_scale: float = 0.2  # ... and its sigmas shrink by this (the BA's pose then outweighs the pair's)
     min_tri_angle_deg: float = 1.0  # monocular landmark initialisation
     init_gate_px: float = 15.0  # observations reprojecting worse than this at the start are left out
     outlier_px: float = 3.0  # the last gate: observations reprojecting worse than this are left out of the final solve
@@ -101,7 +115,10 @@ class LocalBAConfig:
         "window": at_least(2), "cell_px": POSITIVE, "merge_px": NON_NEGATIVE, "min_views": at_least(2),
         "max_landmarks": at_least(1), "kernel": one_of("cauchy", "huber"), "kernel_k": POSITIVE, "sigma_px": POSITIVE,
         "blur_sigma_power": NON_NEGATIVE, "blur_sigma_max": at_least(1.0),
-        "depth_sigma": POSITIVE, "min_tri_angle_deg": NON_NEGATIVE, "init_gate_px": POSITIVE, "outlier_px": POSITIVE,
+        "depth_sigma": POSITIVE, "icp_effective_points": POSITIVE, "icp_max_condition": above(1.0),
+        "icp_kernel_k": POSITIVE, "icp_max_correction_m": POSITIVE, "icp_max_correction_deg": POSITIVE,
+        "icp_min_inlier_fraction": NON_NEGATIVE, "icp_consistent_chi2": POSITIVE, "icp_edge_sigma_scale": POSITIVE,
+        "min_tri_angle_deg": NON_NEGATIVE, "init_gate_px": POSITIVE, "outlier_px": POSITIVE,
         "gate_shrink": above(1.0),
         "max_iters": at_least(1), "rel_error_tol": POSITIVE, "min_observations": at_least(3),
         "fixed_sigma": POSITIVE, "scale_sigma": POSITIVE,
@@ -127,6 +144,8 @@ class LocalBAResult:
     start_poses: dict[int, np.ndarray] = field(default_factory=dict)  # every pose the solve used, before it
     fixed_poses: dict[int, np.ndarray] = field(default_factory=dict)
     obs_uv: np.ndarray | None = None  # [M,2] original (distorted) pixel position of each kept observation
+    # (a, b) -> [6,6] information of the pair's ICP where the solution agrees with it (RGB-D with local_ba.icp)
+    icp_information: dict[tuple[int, int], np.ndarray] = field(default_factory=dict)
 
     def points_in(self, kf_id: int) -> tuple[np.ndarray, np.ndarray]:
         """The refined landmarks keyframe ``kf_id`` observes: pixel positions [K,2] and depths [K] in its camera
@@ -154,6 +173,13 @@ def _robust(kind: str, k: float, base):
     if est is None:
         raise ValueError(f"local_ba.kernel: unknown robust kernel '{kind}' (huber, cauchy)")
     return gtsam.noiseModel.Robust.Create(est.Create(k), base)
+
+
+def _chi2(T: np.ndarray, T_meas: np.ndarray, information: np.ndarray) -> float:
+    """Whitened squared error of relative pose ``T`` against a measurement with ``information`` (GTSAM's
+    BetweenFactorPose3 error: the tangent of T_meas^-1 T)."""
+    e = gtsam.Pose3.Logmap(gtsam.Pose3(invert_pose(T_meas) @ T))
+    return float(e @ information @ e)
 
 
 def project(poses: dict[int, np.ndarray], X: np.ndarray, img: np.ndarray, intr: dict[int, Intrinsics]) -> np.ndarray:
@@ -184,6 +210,9 @@ class LocalBA:
         self._depth: dict[int, np.ndarray] = {}
         self._sigma_scale: dict[int, float] = {}
         self._pairs: list[tuple[int, int, np.ndarray, np.ndarray]] = []
+        self._clouds: dict[int, DepthCloud] = {}
+        self._icp: dict[tuple[int, int], tuple[np.ndarray, np.ndarray] | None] = {}  # (T_ab, information) per pair
+        self.icp_used = 0
         self.runs = 0
         self.last: LocalBAResult | None = None  # the latest solve (for figures and diagnostics)
 
@@ -216,9 +245,10 @@ class LocalBA:
         self._pairs = [p for p in self._pairs if p[0] in window or p[1] in window]
         used = window | {p[0] for p in self._pairs} | {p[1] for p in self._pairs}
         self._order = [k for k in self._order if k in window]
-        for d in (self._depth, self._intr, self._sigma_scale):
+        for d in (self._depth, self._intr, self._sigma_scale, self._clouds):
             for k in [k for k in d if k not in used and k not in window]:
                 del d[k]
+        self._icp = {ab: r for ab, r in self._icp.items() if ab[0] in used and ab[1] in used}
 
     def optimize(self, poses: dict[int, np.ndarray]) -> LocalBAResult | None:
         """One window solve from the current ``poses`` (camera-to-world, every keyframe the window's pairs touch).
@@ -276,8 +306,9 @@ class LocalBA:
             s = img == i
             gate0[s] = max(cfg.init_gate_px, 2.5 * float(np.median(err0[s])))
         use0 = self._enough(err0 <= gate0, trk, z, len(X))
+        icp = self._icp_factors(all_poses, set(opt), set(fixed)) if cfg.icp else []
         est, X1, use = self._solve(all_poses, X, img, trk, uvu, xn, z, opt, fixed, use0, scale,
-                                   cfg.init_gate_px / cfg.outlier_px)
+                                   cfg.init_gate_px / cfg.outlier_px, icp)
         if est is None:
             return None
         # Re-gate against the solution, tightening geometrically down to outlier_px, and solve again.
@@ -288,7 +319,8 @@ class LocalBA:
             nxt = self._enough(use & (err <= gate), trk, z, len(X1))
             if np.array_equal(nxt, use) and gate > cfg.outlier_px:
                 continue  # nothing gated: the final solve (the narrowest kernel) still comes
-            est2, X2, _ = self._solve(est, X1, img, trk, uvu, xn, z, opt, fixed, nxt, scale, gate / cfg.outlier_px)
+            est2, X2, _ = self._solve(est, X1, img, trk, uvu, xn, z, opt, fixed, nxt, scale, gate / cfg.outlier_px,
+                                      icp)
             if est2 is None:
                 break
             est, X1, use = est2, X2, nxt
@@ -301,12 +333,15 @@ class LocalBA:
             return None
         self.runs += 1
         rms1 = self._rms(est, X1, img[use], trk[use], uvu[use])
+        agree = {(a, b): info for a, b, T_ab, info in icp
+                 if _chi2(invert_pose(est[a]) @ est[b], T_ab, info) <= cfg.icp_consistent_chi2}
         edges = self._edges(est, X1, img[use], trk[use], [k for k in fixed if k < min(opt)][-1:] + opt)
         self.last = LocalBAResult(
             {k: est[k] for k in opt}, fixed, edges, X1, img[use], trk[use], rms0, rms1, int(bad.sum()),
             {"landmarks": int(len(np.unique(trk[use]))), "observations": int(use.sum()),
-             "depth_observations": int(np.count_nonzero(z[use] > 0)), "refused_matches": int(tr.refused)},
-            all_poses, {k: est[k] for k in fixed}, uv[use])
+             "depth_observations": int(np.count_nonzero(z[use] > 0)), "refused_matches": int(tr.refused),
+             "icp_factors": len(icp), "icp_consistent": len(agree)},
+            all_poses, {k: est[k] for k in fixed}, uv[use], agree)
         return self.last
 
     def _measurements(self, img: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -392,7 +427,45 @@ class LocalBA:
             ok[t] = True
         return X, ok
 
-    def _solve(self, poses, X, img, trk, uvu, xn, z, opt, fixed, use, scale=None, widen=1.0):
+    def _icp_factors(self, poses: dict[int, np.ndarray], opt: set[int], fixed: set[int]
+                     ) -> list[tuple[int, int, np.ndarray, np.ndarray]]:
+        """(a, b, T_ab, information) of the ICP between the depth images of every keyframe pair with matches that
+        touches an optimised keyframe; computed once per pair from the poses of the first solve that needs it."""
+        out = []
+        for a, b in sorted({(p[0], p[1]) for p in self._pairs}):
+            if not ({a, b} <= opt | fixed and {a, b} & opt):
+                continue
+            if (a, b) not in self._icp:
+                self._icp[(a, b)] = self._run_icp(a, b, invert_pose(poses[a]) @ poses[b])
+            r = self._icp[(a, b)]
+            if r is not None:
+                out.append((a, b, r[0], r[1]))
+        return out
+
+    def _cloud(self, k: int) -> DepthCloud | None:
+        if k not in self._clouds and k in self._depth:
+            icp_cfg = ICPConfig(effective_points=self.cfg.icp_effective_points, max_condition=self.cfg.icp_max_condition)
+            self._clouds[k] = DepthCloud(self._depth[k], self._intr[k], icp_cfg, self.depth_range)
+        return self._clouds.get(k)
+
+    def _run_icp(self, a: int, b: int, T0: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """The ICP of keyframe b in a from ``T0``, or None where it cannot be trusted (no depth, too few points
+        associated, or a correction beyond what the matches' pose can be off by)."""
+        cfg = self.cfg
+        ca, cb = self._cloud(a), self._cloud(b)
+        if ca is None or cb is None or not ca.levels or not cb.levels:
+            return None
+        r = align(ca, cb, T0)
+        if r.inlier_fraction < cfg.icp_min_inlier_fraction or not np.all(np.isfinite(r.information)):
+            return None
+        d = invert_pose(T0) @ r.T_ab
+        ang = np.degrees(np.arccos(np.clip((np.trace(d[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)))
+        if np.linalg.norm(d[:3, 3]) > cfg.icp_max_correction_m or ang > cfg.icp_max_correction_deg:
+            return None
+        self.icp_used += 1
+        return r.T_ab, r.information
+
+    def _solve(self, poses, X, img, trk, uvu, xn, z, opt, fixed, use, scale=None, widen=1.0, icp=()):
         """Levenberg-Marquardt over the window; (poses, landmarks, observation mask) or (None, None, None).
         ``widen``: the kernel width factor of this solve (it shrinks with the gate, down to ``kernel_k``), so a
         keyframe that starts several pixels off is pulled in rather than down-weighted as an outlier."""
@@ -418,6 +491,9 @@ class LocalBA:
             g.push_back(gtsam.RangeFactorPose3(_x(a), _x(b), d, noise))
         for k in opt:
             g.push_back(gtsam.PriorFactorPose3(_x(k), gtsam.Pose3(poses[k]), weak))
+        for a, b, T_ab, info in icp:
+            noise = _robust("cauchy", cfg.icp_kernel_k * widen, gtsam.noiseModel.Gaussian.Information(info))
+            g.push_back(gtsam.BetweenFactorPose3(_x(a), _x(b), gtsam.Pose3(T_ab), noise))
         used_l = np.unique(trk[use])
         for j in used_l:
             v.insert(_l(j), X[j])

@@ -443,7 +443,9 @@ def _summary(report: FrontendReport, n: int, elapsed: float, io: Timings, matche
         "smoothing": {"enabled": traj.unsmoothed_poses is not None},  # motion prior (dm_vo.tracking.smoothing)
         "local_ba": {"enabled": report.local_ba, "runs": s.get("local_ba_runs", 0),
                      "local_map_tracked": s.get("local_map_tracked", 0),  # frames posed from the window's landmarks
-                     "blurred_keyframes": s.get("blurred_keyframes", 0)},  # keyframes whose projection sigma was widened
+                     "blurred_keyframes": s.get("blurred_keyframes", 0),  # keyframes whose projection sigma was widened
+                     # depth-ICP factors over all solves, and those the solution agreed with (local_ba.icp)
+                     "icp_factors": s.get("icp_factors", 0), "icp_consistent": s.get("icp_consistent", 0)},
         # readout of the camera's rolling shutter (0: global shutter) and the frames rectified with their velocity
         "rolling_shutter": {"readout_ms": s["rolling_shutter_ms"], "frames": s["rolling_shutter_frames"]},
     }

@@ -193,6 +193,29 @@ def test_gate_shrink_sets_the_number_of_solves_and_both_converge(shrink, solves,
     assert max_err(res, gt) < 1e-3
 
 
+def test_depth_icp_factors_place_keyframes_whose_matches_are_poor():
+    """1 px keypoint noise (blurred frames) on the two-plane scene: the depth ICP of every matched pair pins the
+    directions the planes constrain, the solve agrees with it and the pose-graph edges carry its information."""
+    gt, X = gt_poses(), scene()
+    errs = {}
+    for icp in (False, True):
+        res = make_ba(gt, X, True, noise_px=1.0, seed=5, config=LocalBAConfig(window=8, icp=icp)).optimize(perturbed(gt))
+        errs[icp] = max_err(res, gt), max_rot_deg(res, gt)
+        assert (res.stats["icp_factors"] > 0) == icp
+        assert (len(res.icp_information) > 0) == icp and res.stats["icp_consistent"] == len(res.icp_information)
+    assert errs[True][0] < 0.7 * errs[False][0] and errs[True][1] <= errs[False][1]  # measured 1.11 -> 0.59 mm
+    # A monocular window has no depth: no ICP, the same solve as without it.
+    res = make_ba(gt, X, False, config=LocalBAConfig(window=8, icp=True)).optimize(perturbed(gt))
+    assert res.stats["icp_factors"] == 0 and max_err(res, gt) < 1e-3
+
+
+def test_an_icp_that_moves_far_from_the_start_is_not_used():
+    gt, X = gt_poses(), scene()
+    ba = make_ba(gt, X, True, config=LocalBAConfig(window=8, icp=True, icp_max_correction_m=0.001))
+    res = ba.optimize(perturbed(gt, trans=0.02))  # starts 2 cm off: every correction is larger than 1 mm
+    assert res.stats["icp_factors"] < 3 and ba.icp_used < 3
+
+
 def test_window_state_is_bounded_and_old_pairs_forgotten():
     gt, X = gt_poses(), scene()
     ba = make_ba(gt, X, depth=True, config=LocalBAConfig(window=3))
@@ -299,6 +322,10 @@ def test_pose_graph_ba_edges_replace_each_other_and_enter_the_final_batch():
     assert len(g._ba) == 4 and err() < 2e-3  # replaced, not averaged with the wrong ones
     g.optimize()
     assert err() < 2e-3  # the final batch keeps them
+    # An information matrix (a depth ICP's) adds to an edge's sigmas: loose sigmas, exact information, exact poses.
+    info = np.eye(6) * 1e10
+    g.set_local_ba_edges([(k - 1, k, invert_pose(gt[k - 1]) @ gt[k], 1.0, 1.0, info) for k in range(1, 5)])
+    assert len(g._ba) == 4 and err() < 2e-3
 
 
 def test_local_ba_config_is_checked():

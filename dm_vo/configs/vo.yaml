@@ -153,6 +153,13 @@ loop_closure:
 #   (dm_vo.tracking.local_map: PnP RANSAC at track_reproj_px, then a motion-only refinement in GTSAM, track_sigma_px,
 #   Cauchy track_kernel_k, track_max_iters); matches without a landmark keep the keyframe's own structure
 #   (track_with_structure); with fewer than track_min_landmarks landmarks the keyframe-structure pose is kept.
+#   icp (RGB-D): a point-to-plane ICP between the depth images of each matched keyframe pair (dm_vo.geometry.icp)
+#   becomes a BetweenFactorPose3 on the directions the surfaces constrain (its information counts at most
+#   icp_effective_points points; directions icp_max_condition times weaker are left out), Cauchy icp_kernel_k
+#   (widened with the gate); an ICP that corrects the start by more than icp_max_correction_m / _deg or associates
+#   less than icp_min_inlier_fraction is not used. A pair whose ICP the solution agrees with (whitened error <=
+#   icp_consistent_chi2) gets its information added to its pose-graph edge and the edge's sigmas times
+#   icp_edge_sigma_scale. A noisy depth camera's ICP rarely agrees (TUM fr1: 1 of 425) and changes nothing there.
 local_ba:
   enabled: false
   monocular: true
@@ -168,6 +175,15 @@ local_ba:
   blur_sigma_power: 1.0
   blur_sigma_max: 4.0
   depth_sigma: 0.003
+  icp: true
+  icp_effective_points: 500.0
+  icp_max_condition: 100.0
+  icp_kernel_k: 3.0
+  icp_max_correction_m: 0.03
+  icp_max_correction_deg: 2.0
+  icp_min_inlier_fraction: 0.5
+  icp_consistent_chi2: 16.8
+  icp_edge_sigma_scale: 0.2
   min_tri_angle_deg: 1.0
   init_gate_px: 15.0
   outlier_px: 3.0

@@ -97,7 +97,11 @@ class LocalBAHook:
             edges = []
             for i, j, T, shared, md in res.edges:
                 s_rot, s_t = sigmas_from_inliers(shared, res.rms_after_px, self.focal(), md, self.graph.config)
-                edges.append((i, j, T, scale * s_rot, scale * s_t))
+                icp = res.icp_information.get((i, j))  # the pair's depth ICP, where the solve agreed with it
+                s = scale * (ba.cfg.icp_edge_sigma_scale if icp is not None else 1.0)
+                edges.append((i, j, T, s * s_rot, s * s_t, icp))
+            self.stats["icp_factors"] = self.stats.get("icp_factors", 0) + res.stats.get("icp_factors", 0)
+            self.stats["icp_consistent"] = self.stats.get("icp_consistent", 0) + res.stats.get("icp_consistent", 0)
             self.graph.set_local_ba_edges(edges)
             self.stats["local_ba_runs"] += 1
             if self.local_map is not None:
