@@ -38,7 +38,7 @@ import numpy as np
 from dm_vo.config_merge import NON_NEGATIVE, POSITIVE, above, at_least, one_of
 from dm_vo.geometry.icp import DepthCloud, ICPConfig, align
 from dm_vo.geometry.scale import depth_at
-from dm_vo.geometry.transforms import invert_pose
+from dm_vo.geometry.transforms import invert_pose, rotation_angle_deg
 from dm_vo.geometry.triangulate import triangulate
 from dm_vo.geometry.two_view import normalize_points
 from dm_vo.tracks import build_tracks
@@ -444,7 +444,8 @@ class LocalBA:
 
     def _cloud(self, k: int) -> DepthCloud | None:
         if k not in self._clouds and k in self._depth:
-            icp_cfg = ICPConfig(effective_points=self.cfg.icp_effective_points, max_condition=self.cfg.icp_max_condition)
+            icp_cfg = ICPConfig(effective_points=self.cfg.icp_effective_points,
+                                max_condition=self.cfg.icp_max_condition)
             self._clouds[k] = DepthCloud(self._depth[k], self._intr[k], icp_cfg, self.depth_range)
         return self._clouds.get(k)
 
@@ -456,11 +457,12 @@ class LocalBA:
         if ca is None or cb is None or not ca.levels or not cb.levels:
             return None
         r = align(ca, cb, T0)
-        if r.inlier_fraction < cfg.icp_min_inlier_fraction or not np.all(np.isfinite(r.information)):
+        if (r.inlier_fraction < cfg.icp_min_inlier_fraction or not np.any(r.information)
+                or not np.all(np.isfinite(r.information))):
             return None
         d = invert_pose(T0) @ r.T_ab
-        ang = np.degrees(np.arccos(np.clip((np.trace(d[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)))
-        if np.linalg.norm(d[:3, 3]) > cfg.icp_max_correction_m or ang > cfg.icp_max_correction_deg:
+        too_far = np.linalg.norm(d[:3, 3]) > cfg.icp_max_correction_m
+        if too_far or rotation_angle_deg(d[:3, :3]) > cfg.icp_max_correction_deg:
             return None
         self.icp_used += 1
         return r.T_ab, r.information

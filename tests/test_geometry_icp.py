@@ -1,4 +1,4 @@
-"""Point-to-plane ICP between depth images: converges on a rendered room, leaves what a plane cannot see to the
+"""Point-to-plane ICP between depth images: converges in a walled corner, leaves what a plane cannot see to the
 start pose, associates distorted cameras correctly, and reports an information matrix that fits its errors."""
 
 from __future__ import annotations
@@ -6,12 +6,10 @@ from __future__ import annotations
 import cv2
 import gtsam
 import numpy as np
-import pytest
 
 from dm_vo.geometry.icp import DepthCloud, ICPConfig, align, depth_noise
 from dm_vo.geometry.transforms import invert_pose, make_pose
 from dm_vo.geometry.two_view import normalize_points
-from dm_vo.synth.generate import make_sequence
 from dm_vo.types import Intrinsics
 
 

@@ -199,7 +199,8 @@ def test_depth_icp_factors_place_keyframes_whose_matches_are_poor():
     gt, X = gt_poses(), scene()
     errs = {}
     for icp in (False, True):
-        res = make_ba(gt, X, True, noise_px=1.0, seed=5, config=LocalBAConfig(window=8, icp=icp)).optimize(perturbed(gt))
+        ba = make_ba(gt, X, True, noise_px=1.0, seed=5, config=LocalBAConfig(window=8, icp=icp))
+        res = ba.optimize(perturbed(gt))
         errs[icp] = max_err(res, gt), max_rot_deg(res, gt)
         assert (res.stats["icp_factors"] > 0) == icp
         assert (len(res.icp_information) > 0) == icp and res.stats["icp_consistent"] == len(res.icp_information)

@@ -130,7 +130,8 @@ class DepthCloud:
         grid_v[v[idx], u[idx]] = pts[idx]
         grid_n[v[idx], u[idx]] = nrm[idx]
         grid_ok[v[idx], u[idx]] = True
-        return _Level(pts, nrm, grid_v, grid_n, grid_ok, K)
+        f32 = np.float32  # halves what a window of keyframes keeps (about 5 MB a 640x480 keyframe)
+        return _Level(pts.astype(f32), nrm.astype(f32), grid_v.astype(f32), grid_n.astype(f32), grid_ok, K)
 
 
 def depth_noise(depth: np.ndarray) -> float:
