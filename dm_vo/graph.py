@@ -273,8 +273,9 @@ class PoseGraph:
     def set_local_ba_edges(self, edges: list[tuple]) -> None:
         """Local bundle adjustment results as edges (i, j, T_ij, sigma_rot, sigma_trans[, information]): pose_j =
         pose_i @ T_ij, with the odometry kernel; an optional [6,6] information (rotation, translation; e.g. a depth
-        ICP's) is added to the sigmas' diagonal one. Each replaces the earlier BA edge of the same pair (a keyframe is in several
-        window solves: only the latest counts, not one factor per solve), removed from iSAM2 in the same update.
+        ICP's) is added to the sigmas' diagonal one. Each replaces the earlier BA edge of the same pair (a keyframe
+        is in several window solves: only the latest counts, not one factor per solve), removed from iSAM2 in the
+        same update.
         They count as odometry in the final batch."""
         self.update()  # pending factors first: the BA factors' iSAM2 indices then come from this update alone
         new = gtsam.NonlinearFactorGraph()

@@ -14,7 +14,10 @@ keyframes), makes one landmark per track and solves, with Levenberg-Marquardt:
   holds its distance to the oldest optimised keyframe (the map scale cannot drift inside the window, the rest of
   that keyframe's pose is refined);
 - a weak prior (``weak_prior_sigma_*``) on every optimised pose, so a keyframe seeing few landmarks cannot make the
-  system singular.
+  system singular;
+- for RGB-D with ``icp``, a ``BetweenFactorPose3`` per matched keyframe pair from a point-to-plane ICP of their depth
+  images (``dm_vo.geometry.icp``; information only on the directions the surfaces constrain), Cauchy kernel widened
+  with the gates. A pair whose ICP the solution agrees with is returned with its information for the pose graph.
 
 Landmarks start from depth (an observation with valid depth, back-projected with the current pose) or from two-view
 triangulation (``dm_vo.geometry.triangulate``) with the current poses: of a few such candidates per track, the one

@@ -48,6 +48,8 @@ class LocalBAHook:
         self._blur = BlurSigma(cfg.blur_sigma_power, cfg.blur_sigma_max)
         stats.setdefault("local_map_tracked", 0)
         stats.setdefault("blurred_keyframes", 0)
+        stats.setdefault("icp_factors", 0)  # depth-ICP factors over all window solves, and those the solve agreed with
+        stats.setdefault("icp_consistent", 0)
 
     def set_mode(self, mono: bool | None) -> None:
         """The run's mode (None: not known yet): active when enabled, or in a monocular / RGB-D run with the config's
@@ -100,8 +102,8 @@ class LocalBAHook:
                 icp = res.icp_information.get((i, j))  # the pair's depth ICP, where the solve agreed with it
                 s = scale * (ba.cfg.icp_edge_sigma_scale if icp is not None else 1.0)
                 edges.append((i, j, T, s * s_rot, s * s_t, icp))
-            self.stats["icp_factors"] = self.stats.get("icp_factors", 0) + res.stats.get("icp_factors", 0)
-            self.stats["icp_consistent"] = self.stats.get("icp_consistent", 0) + res.stats.get("icp_consistent", 0)
+            self.stats["icp_factors"] += res.stats["icp_factors"]
+            self.stats["icp_consistent"] += res.stats["icp_consistent"]
             self.graph.set_local_ba_edges(edges)
             self.stats["local_ba_runs"] += 1
             if self.local_map is not None:
