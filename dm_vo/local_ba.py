@@ -214,6 +214,8 @@ class LocalBA:
         self._sigma_scale: dict[int, float] = {}
         self._pairs: list[tuple[int, int, np.ndarray, np.ndarray]] = []
         self._clouds: dict[int, DepthCloud] = {}
+        self._icp_cfg = ICPConfig(effective_points=self.cfg.icp_effective_points,
+                                  max_condition=self.cfg.icp_max_condition)
         self._icp: dict[tuple[int, int], tuple[np.ndarray, np.ndarray] | None] = {}  # (T_ab, information) per pair
         self.icp_used = 0
         self.runs = 0
@@ -447,9 +449,7 @@ class LocalBA:
 
     def _cloud(self, k: int) -> DepthCloud | None:
         if k not in self._clouds and k in self._depth:
-            icp_cfg = ICPConfig(effective_points=self.cfg.icp_effective_points,
-                                max_condition=self.cfg.icp_max_condition)
-            self._clouds[k] = DepthCloud(self._depth[k], self._intr[k], icp_cfg, self.depth_range)
+            self._clouds[k] = DepthCloud(self._depth[k], self._intr[k], self._icp_cfg, self.depth_range)
         return self._clouds.get(k)
 
     def _run_icp(self, a: int, b: int, T0: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:

@@ -190,10 +190,8 @@ def align(target: DepthCloud, source: DepthCloud, T_ab: np.ndarray) -> ICPResult
             converged = float(np.linalg.norm(xi[:3])) < 1e-6 and float(np.linalg.norm(xi[3:])) < 1e-6
             if converged and lev == 0:
                 break
-    fine = source.levels[0]
-    sel = _subsample(len(fine.points), cfg.max_points)
-    H, _, stats = _normal_equations(target.levels[0], fine.points[sel], fine.normals[sel], T, gate, cfg, cos_max,
-                                    information=True)
+    # The loop ends on the finest level: its points and gate give the information at the final pose.
+    H, _, stats = _normal_equations(tl, P, Nb, T, gate, cfg, cos_max, information=True)
     return ICPResult(T, H, stats[0], stats[1], stats[2], converged)
 
 

@@ -34,8 +34,6 @@ from matcher.train.rgbd_data import RGBDConfig, RGBDPairs, read_pair_index, scan
 from matcher.train.step import TrainStep, collate
 from matcher.train.validate import evaluate_batches
 
-TRAIN_CKPT_FORMAT = TRAIN_FORMAT  # the checkpoint format export, carry and the trainer share
-
 
 def build_model(cfg: TrainConfig) -> tuple[nn.Module, object]:
     """DeepMatcher from the preset named in the config (plus overrides); optionally initialised from a checkpoint."""
@@ -67,7 +65,7 @@ def load_model_state(path: str | Path) -> dict:
     if not p.is_file():
         raise MatcherError(f"{p}: checkpoint not found")
     ck = torch.load(p, map_location="cpu", weights_only=True)
-    if isinstance(ck, dict) and ck.get("format") == TRAIN_CKPT_FORMAT:
+    if isinstance(ck, dict) and ck.get("format") == TRAIN_FORMAT:
         return training_weights(ck)
     for k in ("state_dict", "model"):
         if isinstance(ck, dict) and isinstance(ck.get(k), dict):
@@ -304,7 +302,7 @@ class Trainer:
     # ---- checkpoints -------------------------------------------------------------------------------------------
     def state(self) -> dict:
         return {
-            "format": TRAIN_CKPT_FORMAT,
+            "format": TRAIN_FORMAT,
             "step": self.step,
             "model": self.model.state_dict(),
             "optimizer": self.opt.state_dict(),
@@ -339,7 +337,7 @@ class Trainer:
                 first = "it holds pickled objects that safe loading refuses; they were not run"
             raise MatcherError(f"{path}: not a readable training checkpoint ({first}); resume from another run or "
                                "start without --resume") from None
-        if not isinstance(ck, dict) or ck.get("format") != TRAIN_CKPT_FORMAT:
+        if not isinstance(ck, dict) or ck.get("format") != TRAIN_FORMAT:
             fmt = ck.get("format") if isinstance(ck, dict) else type(ck).__name__
             raise MatcherError(f"{path}: not a training checkpoint (format {fmt!r})")
         self.model.load_state_dict(ck["model"])
