@@ -11,7 +11,6 @@ coarse matches, which is reported; the FMM adds ~31.5 M MACs per match for the p
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform

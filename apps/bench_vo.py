@@ -1,5 +1,5 @@
-"""VO loop benchmark: per-frame time breakdown (decode, matcher, geometry, graph, local_ba when enabled, rerun, map,
-other) and RSS vs length.
+"""VO loop benchmark: per-frame time breakdown (decode, matcher, geometry, graph, local_ba and tracking_icp when
+enabled, rerun, map, other) and RSS vs length.
 
 Runs the real ``run_sequence`` (map.db, recording, trajectory, the matcher and options ``dm-vo run`` uses) on a
 cheap synthetic RGB-D source (``dm_vo.synth.plane_source.PlaneSource``: a textured plane seen by a camera moving on
@@ -20,7 +20,6 @@ relocalization add more).
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import resource
@@ -184,7 +183,7 @@ def run_once(frames: int, size: tuple[int, int], cfg, progress: bool = True, eve
     sec = dict(s["seconds"])
     n = s["frames"]
     loop = sec["total"]
-    parts = PARTS[:4] + (["local_ba"] if "local_ba" in sec else []) + PARTS[4:]  # local_ba: timed when enabled
+    parts = PARTS[:4] + [k for k in ("local_ba", "tracking_icp") if k in sec] + PARTS[4:]  # timed when enabled
     breakdown = {k: {"ms_per_frame": 1000 * sec[k] / n, "percent": 100 * sec[k] / loop} for k in parts}
     cps = src.checkpoints
     sift = getattr(matcher, "_sift", None)

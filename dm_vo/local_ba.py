@@ -32,7 +32,7 @@ number of landmarks they share.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import ClassVar
 
 import gtsam
@@ -113,6 +113,13 @@ class LocalBAConfig:
     track_sigma_px: float = 1.0  # motion-only refinement: projection noise
     track_kernel_k: float = 1.0  # ... Cauchy kernel width (sigma units)
     track_max_iters: int = 10  # ... Levenberg-Marquardt iterations (0: PnP's own LM pose)
+    # RGB-D with icp: a tracking frame's depth ICP against its keyframe, fused with the landmarks' projections
+    # where the two agree (dm_vo.tracking.local_map.PosePrior)
+    track_icp: bool = True
+    track_icp_chi2: float = 16.8  # ... agree: squared Mahalanobis distance under both covariances (6 dof, 99 %)
+    track_icp_max_points: int = 5000  # the frame's depth points per ICP level (a regular subsample beyond)
+    track_icp_levels: int = 1  # ... its pyramid levels and Gauss-Newton iterations (it starts from the landmarks'
+    track_icp_iterations: int = 4  # pose, a few millimetres off, where a keyframe pair starts centimetres off)
 
     RANGES: ClassVar[dict] = {  # checked by dm_vo.config_merge.merge_config
         "window": at_least(2), "cell_px": POSITIVE, "merge_px": NON_NEGATIVE, "min_views": at_least(2),
@@ -129,6 +136,9 @@ class LocalBAConfig:
         "mono_edge_sigma_scale": POSITIVE, "track_min_landmarks": at_least(4), "track_assoc_px": NON_NEGATIVE,
         "track_reproj_px": POSITIVE,
         "track_sigma_px": POSITIVE, "track_kernel_k": POSITIVE, "track_max_iters": NON_NEGATIVE,
+        "track_icp_chi2": POSITIVE,
+        "track_icp_max_points": at_least(100), "track_icp_levels": at_least(1),
+        "track_icp_iterations": at_least(1),
     }
 
 
@@ -217,6 +227,9 @@ class LocalBA:
         self._icp_cfg = ICPConfig(effective_points=self.cfg.icp_effective_points,
                                   max_condition=self.cfg.icp_max_condition)
         self._icp: dict[tuple[int, int], tuple[np.ndarray, np.ndarray] | None] = {}  # (T_ab, information) per pair
+        # A tracking frame aligns fewer of its points: one ICP per frame, not per keyframe pair
+        self._track_icp_cfg = replace(self._icp_cfg, max_points=self.cfg.track_icp_max_points,
+                                      levels=self.cfg.track_icp_levels)
         self.icp_used = 0
         self.runs = 0
         self.last: LocalBAResult | None = None  # the latest solve (for figures and diagnostics)
@@ -453,13 +466,29 @@ class LocalBA:
         return self._clouds.get(k)
 
     def _run_icp(self, a: int, b: int, T0: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-        """The ICP of keyframe b in a from ``T0``, or None where it cannot be trusted (no depth, too few points
-        associated, or a correction beyond what the matches' pose can be off by)."""
+        """The ICP of keyframe b in a from ``T0`` (pose, information), or None where it cannot be trusted."""
+        r = self._trusted_icp(self._cloud(a), self._cloud(b), T0)
+        self.icp_used += int(r is not None)
+        return r
+
+    def icp_to_keyframe(self, kf_id: int, depth: np.ndarray, intr: Intrinsics, T_kc: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray] | None:
+        """The ICP of a tracking frame's ``depth`` in keyframe ``kf_id`` (still in the window) from ``T_kc``:
+        (camera-to-keyframe pose, information), or None as for a keyframe pair."""
+        ca = self._cloud(int(kf_id))
+        if ca is None or not ca.levels:
+            return None
+        cb = DepthCloud(depth, intr, self._track_icp_cfg, self.depth_range, grid=False)
+        return self._trusted_icp(ca, cb, T_kc, (self.cfg.track_icp_iterations,))
+
+    def _trusted_icp(self, ca: DepthCloud | None, cb: DepthCloud | None, T0: np.ndarray,
+                     iterations: tuple[int, ...] | None = None) -> tuple[np.ndarray, np.ndarray] | None:
+        """ICP of cloud b in a from ``T0``, or None where it cannot be trusted (no depth, too few points associated,
+        or a correction beyond what the matches' pose can be off by)."""
         cfg = self.cfg
-        ca, cb = self._cloud(a), self._cloud(b)
         if ca is None or cb is None or not ca.levels or not cb.levels:
             return None
-        r = align(ca, cb, T0)
+        r = align(ca, cb, T0, iterations)
         if (r.inlier_fraction < cfg.icp_min_inlier_fraction or not np.any(r.information)
                 or not np.all(np.isfinite(r.information))):
             return None
@@ -467,7 +496,6 @@ class LocalBA:
         too_far = np.linalg.norm(d[:3, 3]) > cfg.icp_max_correction_m
         if too_far or rotation_angle_deg(d[:3, :3]) > cfg.icp_max_correction_deg:
             return None
-        self.icp_used += 1
         return r.T_ab, r.information
 
     def _solve(self, poses, X, img, trk, uvu, xn, z, opt, fixed, use, scale=None, widen=1.0, icp=()):

@@ -413,7 +413,8 @@ def _summary(report: FrontendReport, n: int, elapsed: float, io: Timings, matche
     s, traj = report.stats, report.trajectory
     tm = {**report.timings, **io}
     tm["total"] = elapsed
-    timed = ("decode", "matcher", "geometry", "graph", "local_ba", "map", "rerun")  # local_ba: only when enabled
+    # local_ba: only when enabled; tracking_icp: RGB-D tracking frames' depth ICP (local_ba.track_icp)
+    timed = ("decode", "matcher", "geometry", "graph", "local_ba", "tracking_icp", "map", "rerun")
     tm["other"] = max(elapsed - sum(tm.get(k, 0.0) for k in timed), 0.0)
     return {
         "source": where,
@@ -445,7 +446,8 @@ def _summary(report: FrontendReport, n: int, elapsed: float, io: Timings, matche
                      "local_map_tracked": s.get("local_map_tracked", 0),  # frames posed from the window's landmarks
                      "blurred_keyframes": s.get("blurred_keyframes", 0),  # keyframes whose projection sigma was widened
                      # depth-ICP factors over all solves, and those the solution agreed with (local_ba.icp)
-                     "icp_factors": s.get("icp_factors", 0), "icp_consistent": s.get("icp_consistent", 0)},
+                     "icp_factors": s.get("icp_factors", 0), "icp_consistent": s.get("icp_consistent", 0),
+                     "icp_track_tried": s.get("icp_track_tried", 0), "icp_track_fused": s.get("icp_track_fused", 0)},
         # readout of the camera's rolling shutter (0: global shutter) and the frames rectified with their velocity
         "rolling_shutter": {"readout_ms": s["rolling_shutter_ms"], "frames": s["rolling_shutter_frames"]},
     }

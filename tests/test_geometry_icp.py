@@ -6,6 +6,7 @@ from __future__ import annotations
 import cv2
 import gtsam
 import numpy as np
+import pytest
 
 from dm_vo.geometry.icp import DepthCloud, ICPConfig, align, depth_noise
 from dm_vo.geometry.transforms import invert_pose, make_pose
@@ -62,6 +63,34 @@ def test_icp_recovers_the_relative_pose_of_a_corner_from_a_poor_start():
     assert np.count_nonzero(w > 1e-3 * w.max()) == 6  # three walls fix every direction
 
 
+def test_a_subsampled_source_converges_as_well():
+    """A tracking frame aligns at most ``max_points`` of its points per level (a regular subsample of the cloud,
+    not a coarser grid: the thin walls at the image's edges keep their share, and with it the conditioning)."""
+    Ta, Tb = corner_views()
+    T_true = invert_pose(Ta) @ Tb
+    ca = DepthCloud(box_depth(INTR, Ta), INTR)
+    cb = DepthCloud(box_depth(INTR, Tb), INTR, ICPConfig(max_points=5000))
+    assert len(cb.levels[0].points) > 3 * 5000
+    r = align(ca, cb, nudge(T_true, 1.0, 0.02))
+    err = tangent_error(r.T_ab, T_true)
+    assert r.converged and np.linalg.norm(err[3:]) < 1e-4 and np.degrees(np.linalg.norm(err[:3])) < 0.01  # 0.07 mm
+
+
+def test_a_one_level_source_from_a_close_start_takes_the_finest_gate():
+    """A tracking frame: one pyramid level, four iterations, from a few millimetres off (the landmarks' pose)."""
+    Ta, Tb = corner_views()
+    T_true = invert_pose(Ta) @ Tb
+    ca = DepthCloud(box_depth(INTR, Ta), INTR)
+    cb = DepthCloud(box_depth(INTR, Tb), INTR, ICPConfig(levels=1, max_points=5000), grid=False)
+    assert len(cb.levels) == 1 and cb.levels[0].grid_ok is None
+    r = align(ca, cb, nudge(T_true, 0.2, 0.004), iterations=(4,))
+    err = tangent_error(r.T_ab, T_true)
+    assert np.linalg.norm(err[3:]) < 1e-4 and np.degrees(np.linalg.norm(err[:3])) < 0.01
+    assert r.inliers > 0.9 * 5000
+    with pytest.raises(ValueError, match="grid"):
+        align(cb, ca, invert_pose(T_true))  # a source-only cloud cannot be the target
+
+
 def test_the_information_fits_the_errors_of_noisy_depth():
     """Depth noise of 2 mm x z^2 (a Kinect's) and 1 mm quantisation: the whitened error stays that of a few degrees
     of freedom (the information is not the raw count of tens of thousands of correlated pixels)."""
@@ -100,6 +129,22 @@ def test_a_single_plane_constrains_three_directions_and_leaves_the_rest_at_the_s
     assert np.allclose(r.T_ab[:2, 3], start[:2, 3], atol=1e-3)
     w = np.linalg.eigvalsh(r.information)
     assert np.count_nonzero(w > 1e-3 * w.max()) == 3  # the plane's normal distance and two tilts
+
+
+def test_exact_depth_gets_an_information_a_solver_can_invert():
+    """Rendered depth of a plane fits to 1e-11 of the noise model's variance; without the floor its information is
+    1e17 beside the weak directions' 1, beyond float64 (GTSAM's solves of a fused pose failed on it)."""
+    intr = Intrinsics(250.0, 250.0, 159.5, 119.5, 320, 240)
+    Ta = make_pose(np.eye(3), [0.0, 0.0, 0.0])
+    Tb = make_pose(cv2.Rodrigues(np.array([0.01, -0.02, 0.0]))[0], [0.03, 0.01, 0.02])
+    T_true = invert_pose(Ta) @ Tb
+    eig = {}
+    for floor in (1e-4, 1e-14):
+        cfg = ICPConfig(min_variance_factor=floor)
+        r = align(DepthCloud(plane_depth(intr, Ta), intr, cfg), DepthCloud(plane_depth(intr, Tb), intr, cfg), T_true)
+        eig[floor] = np.linalg.eigvalsh(r.information)
+    assert eig[1e-4].min() > 0.5 and eig[1e-4].max() < 1e12  # measured 1 and 3e10: positive definite
+    assert eig[1e-14].max() > 1e15  # measured 3e17, and a negative eigenvalue beside it
 
 
 def test_a_distorted_camera_aligns_through_its_rectified_grid():

@@ -1,5 +1,5 @@
 """dm_vo.tracking.local_ba_hook: sparse keyframe structure replaced by the refined landmarks, and the frames
-tracked against it rescaled with it (monocular)."""
+tracked against it rescaled with it (monocular); RGB-D tracking frames fused with their depth ICP."""
 
 from __future__ import annotations
 
@@ -97,3 +97,51 @@ def test_frames_tracked_against_a_refined_keyframe_take_its_depth_ratio():
         created = int(np.flatnonzero(on["kf_id"] == new_id)[0])  # the keyframe's own row
         factor = np.prod([r[ref_id] for n, r in rep_on if n > created and ref_id in r])
         np.testing.assert_allclose(T_on[:3, 3], factor * links_off[new_id][1][:3, 3], rtol=1e-9, atol=1e-12)
+
+
+def test_rgbd_tracking_frames_fuse_their_depth_icp_and_the_ate_drops():
+    """The same 40 synthetic RGB-D frames with ``track_icp`` off and on: the local-map poses of the tracking frames
+    take their ICP against the keyframe where the two agree (rendered depth: almost always)."""
+    from dm_vo.eval.trajectory_metrics import evaluate_ape
+    from dm_vo.matchers import create_matcher
+    from dm_vo.synth.generate import generate_sequence
+    from dm_vo.tracking.frontend import Frontend, drive
+    from dm_vo.trajectory_io import Trajectory
+
+    frames = generate_sequence(40, size=(192, 144), seed=3, speed=1.0, textures="procedural")
+    ate = {}
+    for on in (False, True):
+        fe = Frontend(create_matcher("sift", contrast_threshold=0.01), local_ba=LocalBAConfig(track_icp=on))
+        tr = drive(fe, frames)
+        assert len(tr.poses) == len(frames)
+        ref = Trajectory(tr.timestamps, np.stack(tr.gt_poses))
+        ate[on] = evaluate_ape(ref, Trajectory(tr.timestamps, tr.poses), align_mode="se3", sync=False).stats["rmse"]
+        tracked = fe.stats["local_map_tracked"]
+        assert tracked > 20
+        if on:
+            assert fe.stats["icp_track_fused"] > 0.6 * tracked and "tracking_icp" in fe.timings
+        else:
+            assert fe.stats["icp_track_tried"] == 0
+    assert ate[True] < 0.9 * ate[False]  # measured 2.83 -> 2.32 mm
+
+
+def test_exact_depth_of_a_single_plane_fuses_too():
+    """Rendered, unquantised depth of one plane (the bench's scene): the ICP constrains three directions with an
+    information its variance floor keeps invertible, so the fused solves succeed (before the floor every one
+    failed) and the ATE drops."""
+    from dm_vo.eval.trajectory_metrics import evaluate_ape
+    from dm_vo.matchers import create_matcher
+    from dm_vo.synth.plane_source import PlaneSource
+    from dm_vo.tracking.frontend import Frontend, drive
+    from dm_vo.trajectory_io import Trajectory
+
+    frames = list(PlaneSource(50, size=(192, 144)))
+    ate = {}
+    for on in (False, True):
+        fe = Frontend(create_matcher("sift", contrast_threshold=0.01), local_ba=LocalBAConfig(track_icp=on))
+        tr = drive(fe, frames)
+        ref = Trajectory(tr.timestamps, np.stack(tr.gt_poses))
+        ate[on] = evaluate_ape(ref, Trajectory(tr.timestamps, tr.poses), align_mode="se3", sync=False).stats["rmse"]
+        if on:
+            assert fe.stats["icp_track_fused"] > 0.8 * fe.stats["local_map_tracked"] > 10
+    assert ate[True] < 0.8 * ate[False]  # measured 0.47 -> 0.32 mm

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from dm_vo.geometry.transforms import invert_pose, make_pose
-from dm_vo.tracking.local_map import LocalMap, LocalMapTrackingConfig, refine_pose, track
+from dm_vo.tracking.local_map import (LocalMap, LocalMapTrackingConfig, PosePrior, prior_distance, refine_pose,
+                                      track)
 from dm_vo.types import Intrinsics
 
 INTR = Intrinsics(500.0, 500.0, 319.5, 239.5, 640, 480)
@@ -90,9 +91,9 @@ def test_refinement_moves_a_perturbed_pose_to_the_solution():
     P_kf, X, T_kc, uv_kf, uv_fr, rng = setup(seed=2)
     Xk = (X - P_kf[:3, 3]) @ P_kf[:3, :3]
     start = invert_pose(T_kc @ pose([0.005, -0.004, 0.003], [0.01, 0.008, -0.01]))
-    T_ck = refine_pose(Xk, uv_fr, INTR, start, LocalMapTrackingConfig())
-    assert T_ck is not None
-    assert trans_err(invert_pose(T_ck), T_kc) < 1e-6
+    refined = refine_pose(Xk, uv_fr, INTR, start, LocalMapTrackingConfig())
+    assert refined is not None
+    assert trans_err(invert_pose(refined.T_ck), T_kc) < 1e-6
 
 
 def test_unknown_keyframe_far_keypoints_and_too_few_landmarks():
@@ -114,3 +115,46 @@ def test_update_replaces_the_map_and_drops_points_behind_the_camera():
     behind = P_kf @ pose([0, np.pi, 0], [0, 0, 0])  # the same centre, looking the other way
     lm.update({3: behind}, X, np.full(len(X), 3), np.arange(len(X)), uv_kf)
     assert 7 not in lm and 3 not in lm  # replaced; every landmark behind keyframe 3
+
+
+def _noisy_track(seed, prior=None, noise_px=1.5, **cfg):
+    P_kf, X, T_kc, uv_kf, uv_fr, rng = setup(n=120, seed=seed)
+    Xk = (X - P_kf[:3, 3]) @ P_kf[:3, :3]
+    kp1 = uv_fr + rng.normal(0, noise_px, uv_fr.shape)
+    cfg = LocalMapTrackingConfig(reproj_px=4.0, sigma_px=noise_px, kernel_k=3.0, **cfg)
+    return T_kc, track(Xk, kp1, INTR, cfg, T_kc, prior=(lambda _: prior(T_kc)) if prior else None)
+
+
+def _prior(offset_m, sigma_m, sigma_rad=1e-4):
+    info = np.diag([sigma_rad ** -2] * 3 + [sigma_m ** -2] * 3)
+    return lambda T_kc: PosePrior(T_kc @ pose([0, 0, 0], [offset_m, 0, 0]), info)
+
+
+def test_an_agreeing_prior_is_fused_and_pulls_the_pose_to_it():
+    errs = {"alone": [], "fused": []}
+    for seed in range(5):
+        T_kc, alone = _noisy_track(seed)
+        _, fused = _noisy_track(seed, _prior(0.0, 2e-4))
+        assert alone.ok and np.isnan(alone.prior_chi2) and not alone.fused
+        assert fused.ok and fused.fused and fused.prior_chi2 <= 16.8
+        errs["alone"].append(trans_err(alone.T_kc, T_kc))
+        errs["fused"].append(trans_err(fused.T_kc, T_kc))
+    # 1.5 px noise on 120 points leaves millimetres; a 0.2 mm prior takes the pose to a fraction of a millimetre
+    assert np.mean(errs["alone"]) > 1e-3 > 3 * np.mean(errs["fused"])
+
+
+def test_a_prior_that_disagrees_leaves_the_projections_pose():
+    for seed in range(3):
+        T_kc, alone = _noisy_track(seed)
+        _, biased = _noisy_track(seed, _prior(0.03, 2e-4))  # 3 cm off, claiming 0.2 mm
+        assert biased.ok and not biased.fused and biased.prior_chi2 > 16.8
+        np.testing.assert_allclose(biased.T_kc, alone.T_kc, atol=1e-12)
+
+
+def test_prior_distance_is_the_mahalanobis_distance_under_both_covariances():
+    T = pose([0.01, 0.02, -0.01], [0.1, 0.0, 0.2])
+    d = np.array([0.0, 0.0, 0.0, 0.003, 0.0, 0.0])  # 3 mm along x in the pose's own frame
+    prior = PosePrior(T @ pose([0, 0, 0], d[3:]), np.diag([1e6] * 3 + [(1e-3) ** -2] * 3))
+    cov = np.diag([1e-6] * 3 + [(2e-3) ** 2] * 3)
+    # 3 mm under sigma^2 = 1 + 4 mm^2: 9 / 5
+    assert prior_distance(T, cov, prior) == pytest.approx(9 / 5, rel=1e-6)

@@ -153,6 +153,11 @@ loop_closure:
 #   (dm_vo.tracking.local_map: PnP RANSAC at track_reproj_px, then a motion-only refinement in GTSAM, track_sigma_px,
 #   Cauchy track_kernel_k, track_max_iters); matches without a landmark keep the keyframe's own structure
 #   (track_with_structure); with fewer than track_min_landmarks landmarks the keyframe-structure pose is kept.
+#   track_icp (RGB-D, with icp): the tracking frame's depth ICP against its keyframe (gated like a keyframe pair's)
+#   is fused into that refinement as a pose prior when the two poses agree under both covariances (squared
+#   Mahalanobis distance <= track_icp_chi2); a prior that disagrees leaves the landmarks' pose alone. The ICP
+#   starts from the landmarks' pose: track_icp_levels pyramid levels, track_icp_iterations Gauss-Newton iterations,
+#   at most track_icp_max_points of the frame's depth points per level (one ICP per frame).
 #   icp (RGB-D): a point-to-plane ICP between the depth images of each matched keyframe pair (dm_vo.geometry.icp)
 #   becomes a BetweenFactorPose3 on the directions the surfaces constrain (its information counts at most
 #   icp_effective_points points; directions icp_max_condition times weaker are left out), Cauchy icp_kernel_k
@@ -206,6 +211,11 @@ local_ba:
   track_sigma_px: 1.0
   track_kernel_k: 1.0
   track_max_iters: 10
+  track_icp: true
+  track_icp_chi2: 16.8
+  track_icp_max_points: 5000
+  track_icp_levels: 1
+  track_icp_iterations: 4
 # smoothing: at the end of a run every tracked frame's pose becomes a robust (Huber huber_k) measurement of a
 #   GTSAM NavState (position_sigma, rotation_sigma_deg) and consecutive frames are joined by
 #   ConstantVelocityFactor under a white-noise-acceleration model (accel_sigma; the attitude's random walk

@@ -28,7 +28,7 @@ class ICPConfig:
     levels: int = 3  # pyramid levels (each halves the grid)
     step: int = 2  # grid step of the finest level, in depth pixels
     iterations: tuple[int, ...] = (8, 5, 4)  # Gauss-Newton iterations per level, finest first
-    max_points: int = 20000  # source points per level (a regular subsample beyond)
+    max_points: int = 20000  # a source cloud's points per level in ``align`` (a regular subsample beyond)
     max_dist: float = 0.05  # associations off the plane by more than this (metres) are rejected at the coarsest
     min_dist: float = 0.01  # level, the gate halving per finer level down to this
     max_normal_deg: float = 30.0  # ... and pairs whose normals differ more
@@ -36,6 +36,10 @@ class ICPConfig:
     sigma_z2: float = 0.003  # ... plus this x z^2: relative weights of the residuals
     huber_k: float = 2.0  # Huber kernel on the weighted residual
     effective_points: float = 500.0  # the information counts at most this many independent points
+    # ... and residuals at least this fraction of the noise model's variance: exact (rendered, unquantised) depth
+    # fits to 1e-11 of it, an information of 1e17 next to the weak directions' 1 that no solver can invert
+    # (quantised 16-bit millimetre depth: 1e-4 to 2e-3)
+    min_variance_factor: float = 1e-4
     # Degenerate geometry (a wall, a corridor) leaves directions the surfaces hardly constrain, where the minimum
     # is decided by depth quantisation and edges rather than by the motion: the information keeps only the
     # directions within this ratio of the best-constrained one (eigenvalues, rotation scaled by the median depth)
@@ -63,18 +67,21 @@ class ICPResult:
 class _Level:
     points: np.ndarray  # [M,3] valid points with a normal, camera frame
     normals: np.ndarray  # [M,3]
-    grid_v: np.ndarray  # [h,w,3] the same points scattered onto the level's pinhole grid (projective lookup)
-    grid_n: np.ndarray  # [h,w,3]
-    grid_ok: np.ndarray  # [h,w] bool
-    K: tuple[float, float, float, float]  # fx, fy, cx, cy of the grid
+    # The same points scattered onto the level's pinhole grid (projective lookup; None in a source-only cloud)
+    grid_v: np.ndarray | None  # [h,w,3]
+    grid_n: np.ndarray | None  # [h,w,3]
+    grid_ok: np.ndarray | None  # [h,w] bool
+    K: tuple[float, float, float, float] | None  # fx, fy, cx, cy of the grid
 
 
 class DepthCloud:
-    """A depth image ([H,W] metres, 0 = invalid; any resolution) as points and normals on a pyramid."""
+    """A depth image ([H,W] metres, 0 = invalid; any resolution) as points and normals on a pyramid. ``grid``:
+    also the projective lookup grids a target needs (a cloud that is only ever a source skips them)."""
 
     def __init__(self, depth: np.ndarray, intr: Intrinsics, cfg: ICPConfig | None = None,
-                 depth_range: tuple[float, float] = (0.05, 50.0)):
+                 depth_range: tuple[float, float] = (0.05, 50.0), grid: bool = True):
         self.cfg = cfg or ICPConfig()
+        self.has_grid = bool(grid)
         depth = np.asarray(depth, np.float64)
         h, w = depth.shape[:2]
         sx, sy = w / intr.width, h / intr.height
@@ -118,6 +125,9 @@ class DepthCloud:
         n = n / np.maximum(norm, 1e-12)[..., None]
         n *= -np.sign(np.sum(n * V, axis=-1, keepdims=True))  # towards the camera
         pts, nrm = V[ok], n[ok]
+        f32 = np.float32  # halves what a window of keyframes keeps (about 5 MB a 640x480 keyframe)
+        if not self.has_grid:
+            return _Level(pts.astype(f32), nrm.astype(f32), None, None, None, None)
         # The level's pinhole grid: image pixels per cell = step / s (the nominal focal length, no distortion).
         cell_x, cell_y = step / sx, step / sy
         K = (intr.fx / cell_x, intr.fy / cell_y, (intr.cx + 0.5) / cell_x - 0.5, (intr.cy + 0.5) / cell_y - 0.5)
@@ -130,7 +140,6 @@ class DepthCloud:
         grid_v[v[idx], u[idx]] = pts[idx]
         grid_n[v[idx], u[idx]] = nrm[idx]
         grid_ok[v[idx], u[idx]] = True
-        f32 = np.float32  # halves what a window of keyframes keeps (about 5 MB a 640x480 keyframe)
         return _Level(pts.astype(f32), nrm.astype(f32), grid_v.astype(f32), grid_n.astype(f32), grid_ok, K)
 
 
@@ -166,9 +175,14 @@ def _exp(xi: np.ndarray) -> np.ndarray:
     return T
 
 
-def align(target: DepthCloud, source: DepthCloud, T_ab: np.ndarray) -> ICPResult:
-    """Refine ``T_ab`` (source camera b in target camera a) by point-to-plane ICP, coarse to fine."""
+def align(target: DepthCloud, source: DepthCloud, T_ab: np.ndarray,
+          iterations: tuple[int, ...] | None = None) -> ICPResult:
+    """Refine ``T_ab`` (source camera b in target camera a) by point-to-plane ICP, coarse to fine, over the
+    levels both clouds have; ``iterations`` per level, finest first (None: the target's ``cfg.iterations``)."""
+    if not target.has_grid:
+        raise ValueError("align: the target cloud was built without its lookup grids (grid=False)")
     cfg = target.cfg
+    iterations = tuple(iterations or cfg.iterations)
     T = np.asarray(T_ab, np.float64).copy()
     cos_max = np.cos(np.radians(cfg.max_normal_deg))
     n_levels = min(len(target.levels), len(source.levels))
@@ -177,10 +191,11 @@ def align(target: DepthCloud, source: DepthCloud, T_ab: np.ndarray) -> ICPResult
     converged = False
     for lev in reversed(range(n_levels)):
         tl, sl = target.levels[lev], source.levels[lev]
-        sel = _subsample(len(sl.points), cfg.max_points)
+        sel = _subsample(len(sl.points), source.cfg.max_points)  # (the source's own setting)
         P, Nb = sl.points[sel], sl.normals[sel]
-        iters = cfg.iterations[min(lev, len(cfg.iterations) - 1)]
-        gate = max(cfg.max_dist / 2 ** (n_levels - 1 - lev), cfg.min_dist)
+        iters = iterations[min(lev, len(iterations) - 1)]
+        # The gate follows the target's whole pyramid: a source with fewer levels starts at a finer gate.
+        gate = max(cfg.max_dist / 2 ** (len(target.levels) - 1 - lev), cfg.min_dist)
         for _ in range(iters):
             H, g, stats = _normal_equations(tl, P, Nb, T, gate, cfg, cos_max)
             if stats[0] < 6 or not np.all(np.isfinite(H)) or not np.all(np.isfinite(g)):
@@ -226,7 +241,7 @@ def _normal_equations(tl: _Level, P: np.ndarray, Nb: np.ndarray, T: np.ndarray, 
     stats = (n, n / max(n_in, 1), rms, float(np.median(q[:, 2])) if n else 1.0)
     if information and n > 6:
         s2 = float(np.sum(w * r ** 2)) / (n - 6)  # a-posteriori variance factor of the noise model
-        H = H / max(s2, 1e-12) * min(1.0, cfg.effective_points / n)
+        H = H / max(s2, cfg.min_variance_factor) * min(1.0, cfg.effective_points / n)
         Si, w, V, strong = _eigen(H, stats[3], cfg.max_condition)
         w = np.where(strong, w, 1.0)  # a weak direction keeps a 1 m (scaled) sigma: the matrix stays invertible
         H = Si @ (V * w) @ V.T @ Si

@@ -21,7 +21,7 @@ from dm_vo.local_ba import LocalBA, LocalBAConfig
 from dm_vo.tracking.config import FrontendConfig
 from dm_vo.tracking.gate import sharpness
 from dm_vo.tracking.keyframes import Keyframe, structure_depth
-from dm_vo.tracking.local_map import LocalMap, LocalMapTrackingConfig, track
+from dm_vo.tracking.local_map import LocalMap, LocalMapTrackingConfig, PosePrior, track
 from dm_vo.tracking.relative_pose import Relative
 from dm_vo.tracking.timing import Timings
 from dm_vo.types import Frame
@@ -44,12 +44,15 @@ class LocalBAHook:
         self.set_mode(None)
         self.local_map = LocalMap(cfg.track_assoc_px) if cfg.track_local_map else None
         self.track_cfg = LocalMapTrackingConfig(cfg.track_min_landmarks, cfg.track_assoc_px, cfg.track_reproj_px,
-                                                cfg.track_sigma_px, cfg.track_kernel_k, cfg.track_max_iters)
+                                                cfg.track_sigma_px, cfg.track_kernel_k, cfg.track_max_iters,
+                                                cfg.track_icp_chi2)
         self._blur = BlurSigma(cfg.blur_sigma_power, cfg.blur_sigma_max)
         stats.setdefault("local_map_tracked", 0)
         stats.setdefault("blurred_keyframes", 0)
         stats.setdefault("icp_factors", 0)  # depth-ICP factors over all window solves, and those the solve agreed with
         stats.setdefault("icp_consistent", 0)
+        stats.setdefault("icp_track_tried", 0)  # tracking frames with a trusted depth ICP against their keyframe ...
+        stats.setdefault("icp_track_fused", 0)  # ... and those it agreed with the landmarks on
 
     def set_mode(self, mono: bool | None) -> None:
         """The run's mode (None: not known yet): active when enabled, or in a monocular / RGB-D run with the config's
@@ -123,8 +126,9 @@ class LocalBAHook:
 
     def track(self, kf: Keyframe, frame: Frame, rel: Relative, pnp: PnPConfig | None = None) -> Relative:
         """A tracking frame's pose against the latest window's landmarks that ``kf`` observes (its other matches
-        keep the keyframe's own structure, ``track_with_structure``); ``rel`` itself when ``kf`` was not in the
-        window, the frame was rolling-shutter rectified, too few matches have a landmark, or the solve fails."""
+        keep the keyframe's own structure, ``track_with_structure``), fused with the frame's depth ICP against
+        ``kf`` where the two agree; ``rel`` itself when ``kf`` was not in the window, the frame was rolling-shutter
+        rectified, too few matches have a landmark, or the solve fails."""
         lm = self.local_map
         if lm is None or kf.id not in lm or is_rolling(frame.intrinsics, frame.velocity):
             return rel  # (the window's landmarks are not rectified: a rolling-shutter frame keeps its own pose)
@@ -138,11 +142,28 @@ class LocalBAHook:
                 z = structure_depth(kf, m.kpts0[miss], self.cfg)
                 known = miss[z > 0]
                 X[known] = backproject(normalize_points(m.kpts0[known], kf.frame.intrinsics), z[z > 0])
-            r = track(X, m.kpts1, frame.intrinsics, self.track_cfg, rel.T_kc, pnp)
+        cfg = self.ba.cfg
+        with_icp = not self.mono and cfg.icp and cfg.track_icp and frame.depth is not None
+        prior = (lambda T_kc: self._icp_prior(kf, frame, T_kc)) if with_icp else None
+        with self.timings.timed("geometry"):
+            r = track(X, m.kpts1, frame.intrinsics, self.track_cfg, rel.T_kc, pnp, prior)
         if not r.ok:
             return rel
         self.stats["local_map_tracked"] += 1
+        self.stats["icp_track_fused"] += int(r.fused)
         return replace(rel, T_kc=r.T_kc, rms_px=r.rms_px)
+
+    def _icp_prior(self, kf: Keyframe, frame: Frame, T_kc: np.ndarray) -> PosePrior | None:
+        """The frame's depth ICP against its keyframe from ``T_kc``, None where it is not trusted. (Its time is
+        taken out of the geometry block it runs in.)"""
+        t0 = self.timings.get("tracking_icp", 0.0)
+        with self.timings.timed("tracking_icp"):
+            r = self.ba.icp_to_keyframe(kf.id, frame.depth, frame.intrinsics, T_kc)
+        self.timings["geometry"] = self.timings.get("geometry", 0.0) - (self.timings["tracking_icp"] - t0)
+        if r is None:
+            return None
+        self.stats["icp_track_tried"] += 1
+        return PosePrior(*r)
 
 
 class BlurSigma:

@@ -11,6 +11,11 @@ on those points, and refines the pose alone in GTSAM (projection factors to the 
 kernel). With fewer than ``min_landmarks`` associated landmarks, or a failed solve, it answers "not ok" and the
 caller keeps its own pose (the keyframe-structure path).
 
+An independent measurement of the same pose (``PosePrior``: an RGB-D frame's depth ICP against its keyframe) is
+fused where the two agree: the projection-only pose and the prior differ by no more than their two covariances
+allow (``prior_max_chi2``), and the refinement is then solved again with the prior as one more factor. A prior
+that disagrees (a noisy depth camera's ICP is biased by millimetres) leaves the projections' pose alone.
+
 Poses are relative to the keyframe as the window solved it, so the caller stores them like any tracking pose
 (relative to the keyframe, moving with it in the pose graph).
 """
@@ -18,6 +23,7 @@ Poses are relative to the keyframe as the window solved it, so the caller stores
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Callable
 
 import gtsam
 import numpy as np
@@ -39,6 +45,23 @@ class LocalMapTrackingConfig:
     sigma_px: float = 1.0  # projection noise of the motion-only refinement
     kernel_k: float = 1.0  # its Cauchy kernel width (sigma units)
     max_iters: int = 10  # its Levenberg-Marquardt iterations (0: no refinement, PnP's LM pose is kept)
+    prior_max_chi2: float = 16.8  # a PosePrior is fused when it differs from the projections' pose by at most this
+    # squared Mahalanobis distance under both covariances (chi-square, 6 degrees of freedom, 99 %)
+
+
+@dataclass
+class PosePrior:
+    """An independent measurement of the frame's camera-to-keyframe pose ``T_kc`` [4,4] with its ``information``
+    [6,6] on GTSAM's Pose3 tangent (rotation, translation; right perturbation), full rank."""
+
+    T_kc: np.ndarray
+    information: np.ndarray
+
+
+@dataclass
+class RefinedPose:
+    T_ck: np.ndarray  # [4,4] keyframe-to-camera (points-to-camera) pose
+    covariance: np.ndarray | None  # [6,6] of the camera-to-keyframe pose, GTSAM's Pose3 tangent (None: not asked)
 
 
 @dataclass
@@ -49,6 +72,8 @@ class LocalMapPose:
     landmarks: int = 0  # matches with a landmark
     rms_px: float = float("inf")
     reason: str = ""
+    prior_chi2: float = float("nan")  # the prior's distance from the projections' pose (NaN: no prior)
+    fused: bool = False  # the prior agreed and was fused
 
     @property
     def num_inliers(self) -> int:
@@ -97,9 +122,12 @@ class LocalMap:
 
 
 def track(X_k: np.ndarray, kpts: np.ndarray, intr: Intrinsics, cfg: LocalMapTrackingConfig,
-          T_kc_guess: np.ndarray | None = None, pnp: PnPConfig | None = None) -> LocalMapPose:
+          T_kc_guess: np.ndarray | None = None, pnp: PnPConfig | None = None,
+          prior: Callable[[np.ndarray], PosePrior | None] | None = None) -> LocalMapPose:
     """Pose of a frame from 3-D points ``X_k`` [K,3] (keyframe camera, NaN: none) and its keypoints ``kpts`` [K,2]:
-    PnP RANSAC (seeded by ``T_kc_guess``), then the motion-only refinement, then inliers within ``reproj_px``."""
+    PnP RANSAC (seeded by ``T_kc_guess``), then the motion-only refinement, then inliers within ``reproj_px``.
+    ``prior(T_kc)``: an independent measurement of the pose started from the refined one (None: none), fused
+    where it agrees."""
     X_k = np.asarray(X_k, np.float64).reshape(-1, 3)
     kpts = np.asarray(kpts, np.float64).reshape(-1, 2)
     have = np.all(np.isfinite(X_k), axis=1)
@@ -119,13 +147,24 @@ def track(X_k: np.ndarray, kpts: np.ndarray, intr: Intrinsics, cfg: LocalMapTrac
         return LocalMapPose(False, landmarks=n, inliers=np.zeros(len(kpts), bool),
                             reason=res.reason or "too few inliers")
     R, t = res.R, res.t
+    chi2, fused = float("nan"), False
     if cfg.max_iters > 0:
         # The refinement sees every match within a wider gate: the kernel, not RANSAC's cut, weighs the borderline.
         err = reprojection_errors(R, t, X_k[have], kpts[have], intr)
         use = err < 3.0 * cfg.reproj_px
-        refined = refine_pose(X_k[have][use], kpts[have][use], intr, make_pose(R, t), cfg)
+        Xu, ku = X_k[have][use], kpts[have][use]
+        refined = refine_pose(Xu, ku, intr, make_pose(R, t), cfg, covariance=prior is not None)
+        if refined is not None and prior is not None:
+            T_kc = invert_pose(refined.T_ck)
+            measured = prior(T_kc)
+            if measured is not None:
+                chi2 = prior_distance(T_kc, refined.covariance, measured)
+                if chi2 <= cfg.prior_max_chi2:
+                    with_prior = refine_pose(Xu, ku, intr, refined.T_ck, cfg, measured)
+                    if with_prior is not None:
+                        refined, fused = with_prior, True
         if refined is not None:
-            R, t = refined[:3, :3], refined[:3, 3]
+            R, t = refined.T_ck[:3, :3], refined.T_ck[:3, 3]
     err = reprojection_errors(R, t, X_k[have], kpts[have], intr)
     inl_have = err < cfg.reproj_px
     if inl_have.sum() < cfg.min_landmarks:
@@ -134,17 +173,31 @@ def track(X_k: np.ndarray, kpts: np.ndarray, intr: Intrinsics, cfg: LocalMapTrac
     inl = np.zeros(len(kpts), bool)
     inl[np.flatnonzero(have)[inl_have]] = True
     rms = float(np.sqrt(np.mean(err[inl_have] ** 2)))
-    return LocalMapPose(True, invert_pose(make_pose(R, t)), inl, n, rms)
+    return LocalMapPose(True, invert_pose(make_pose(R, t)), inl, n, rms, prior_chi2=chi2, fused=fused)
+
+
+def prior_distance(T_kc: np.ndarray, covariance: np.ndarray, prior: PosePrior) -> float:
+    """Squared Mahalanobis distance between the pose ``T_kc`` (with ``covariance`` [6,6], metres and radians) and
+    an independent ``prior`` of it: the tangent of T_kc^-1 prior.T_kc under the sum of the two covariances."""
+    d = gtsam.Pose3.Logmap(gtsam.Pose3(invert_pose(T_kc) @ prior.T_kc))
+    S = covariance + np.linalg.pinv(prior.information)
+    try:
+        return float(d @ np.linalg.solve(S, d))
+    except np.linalg.LinAlgError:
+        return float("inf")
 
 
 def refine_pose(X: np.ndarray, kpts: np.ndarray, intr: Intrinsics, T_ck: np.ndarray,
-                cfg: LocalMapTrackingConfig) -> np.ndarray | None:
+                cfg: LocalMapTrackingConfig, prior: PosePrior | None = None,
+                covariance: bool = False) -> RefinedPose | None:
     """Motion-only refinement: the camera pose (points-to-camera ``T_ck``) under the projections of the points ``X``
     [N,3] held fixed, keypoints undistorted into the pinhole camera first, with a Cauchy kernel (width
     ``kernel_k`` x ``sigma_px``) by iteratively reweighted least squares: GTSAM Levenberg-Marquardt on one
     ``CustomFactor`` holding every projection (vectorised residual and Jacobian, weights fixed per round, three
     rounds), so the cost is a few numpy operations per iteration, not one factor and one variable per point.
-    Returns the refined points-to-camera pose, or None when the solve fails."""
+    ``prior`` adds a ``PriorFactorPose3`` with its information. Returns the refined points-to-camera pose (with
+    ``covariance``, the pose's marginal covariance at projection noise ``sigma_px``), or None when the solve
+    fails."""
     if len(X) < 4:
         return None
     xn = normalize_points(kpts, intr)
@@ -184,11 +237,23 @@ def refine_pose(X: np.ndarray, kpts: np.ndarray, intr: Intrinsics, T_ck: np.ndar
         sw[:] = 1.0 / np.sqrt(1.0 + e ** 2)  # Cauchy: w = 1 / (1 + (r / k)^2)
         g = gtsam.NonlinearFactorGraph()
         g.push_back(gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(2 * len(X)), [key], error))
+        if prior is not None:
+            g.push_back(gtsam.PriorFactorPose3(key, gtsam.Pose3(prior.T_kc),
+                                               gtsam.noiseModel.Gaussian.Information(prior.information)))
         v = gtsam.Values()
         v.insert(key, est)
         try:
-            est = gtsam.LevenbergMarquardtOptimizer(g, v, params).optimize().atPose3(key)
+            result = gtsam.LevenbergMarquardtOptimizer(g, v, params).optimize()
         except RuntimeError:
             return None
+        est = result.atPose3(key)
     T_kc = est.matrix()
-    return invert_pose(T_kc) if np.all(np.isfinite(T_kc)) else None
+    if not np.all(np.isfinite(T_kc)):
+        return None
+    cov = None
+    if covariance:  # one variable: its marginal covariance is the inverse of the graph's Hessian
+        H = np.asarray(g.linearize(result).hessian()[0])
+        if not np.all(np.isfinite(H)) or np.linalg.matrix_rank(H) < 6:
+            return None
+        cov = np.linalg.inv(H)
+    return RefinedPose(invert_pose(T_kc), cov)
