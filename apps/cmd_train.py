@@ -48,7 +48,8 @@ def run(args: argparse.Namespace) -> int:
         if tr.is_main:
             update_marker(out, "train", TRAIN_FILES)
         tr.log(f"model {cfg.model.preset}: {sum(p.numel() for p in tr.model.parameters()) / 1e6:.2f} M params on "
-               f"{tr.device}, world size {tr.world}, start step {tr.step}")
+               f"{tr.device} ({'fp32' if tr.amp == 'none' else tr.amp + ' autocast'}), world size {tr.world}, start step "
+               f"{tr.step}")
         res = tr.fit(max_steps=args.max_steps, time_budget_min=args.time_budget)
         if res:
             tr.log(f"last validation score {res.get('score', 0):.4f}; best {tr.best_score:.4f} at step {tr.best_step}")

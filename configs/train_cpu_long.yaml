@@ -4,7 +4,9 @@
 # 12 faster ones (seeds 324-335, --speed 0.6: more translation, so more scale change at gaps of 10-60 frames) and
 # 12 with more turning and clutter (seeds 336-347, --speed 0.5 --turn-rate 60 --objects 16). Mix as v5's with the
 # wide share raised: homography 0.2 / rgbd 0.2 / rgbd_wide 0.6. No SfM pairs (sessions 11-12: they cost ScanNet).
-# EMA 0.99 (a longer run). fp32: the session-15 Xeon has no amx_bf16 / avx512_bf16 (bf16 4.9x slower, session 13).
+# EMA 0.99 (a longer run). Steps 0-1,758 ran in fp32 (Xeon / EPYC without bf16 units: bf16 4.9-12x slower);
+# session 19's EPYC with AVX512-BF16 measured bf16 autocast 3.2x faster per step and ran 1,758-3,000 in bf16.
+# amp: auto picks bf16 only where a bf16 matmul is measured faster (matcher.train.trainer.resolve_amp).
 # The shipping rule (written before the run: docs/model_card.md "Session 15") is judged once, at step 3000.
 # From a fresh clone (the scenes are git-ignored; ~5 s a scene on an idle core):
 #   the scenes of configs/train_cpu_wide2.yaml (seeds 300-323 and the val scenes 900-903), then
@@ -75,7 +77,7 @@ optim:
   min_lr_ratio: 0.1
 train:
   device: cpu
-  amp: none
+  amp: auto
   threads: 1
   ckpt_every_min: 5
   val_every: 100

@@ -304,3 +304,20 @@ def test_every_config_init_is_shipped_or_written_by_an_earlier_recipe_step():
     chain = ["train_cpu.yaml", "train_cpu_real.yaml", "train_cpu_anneal.yaml", "train_cpu_ema.yaml"]
     inits = [load_train_config(root / "configs" / c).model.init for c in chain]
     assert inits[0] is None and [outs[i.rsplit("/", 1)[0]] for i in inits[1:]] == chain[:-1]
+
+
+def test_auto_amp_on_cpu_follows_the_measured_bf16_speed(monkeypatch):
+    import matcher.api as api
+    from matcher.train.trainer import autocast_factory, resolve_amp
+
+    cpu = torch.device("cpu")
+    monkeypatch.setattr(api, "_BF16_FASTER", False)
+    assert resolve_amp(cpu, "auto") == "none"
+    with autocast_factory(cpu, "auto")():
+        assert not torch.is_autocast_enabled("cpu")
+    monkeypatch.setattr(api, "_BF16_FASTER", True)
+    assert resolve_amp(cpu, "auto") == "bf16"
+    with autocast_factory(cpu, "auto")():
+        assert torch.is_autocast_enabled("cpu")
+    assert resolve_amp(cpu, "none") == "none"  # an explicit setting is never second-guessed
+    assert resolve_amp(torch.device("cuda"), "auto") == "bf16"

@@ -75,7 +75,7 @@ class OptimSection:
 @dataclass
 class TrainSection:
     device: str = "auto"  # auto | cpu | cuda
-    amp: str = "auto"  # auto (bf16) | bf16 | fp16 | none
+    amp: str = "auto"  # auto (GPU: bf16; CPU: bf16 where measured faster, else fp32) | bf16 | fp16 | none
     threads: int = 2
     ckpt_every_min: float = 5.0
     val_every: int = 250

@@ -121,10 +121,22 @@ def resolve_device(cfg: TrainConfig) -> torch.device:
     return torch.device(d)
 
 
+def resolve_amp(device: torch.device, amp: str) -> str:
+    """``train.amp`` as run: "auto" is bf16 on a GPU, and on a CPU bf16 only where a bf16 matmul is measured faster
+    than fp32 (``matcher.api.bf16_faster_on_cpu``): a CPU with AVX512-BF16 measured a training step 3.2x faster in
+    bf16, an AVX2-only one 12x slower (docs/model_card.md)."""
+    if amp != "auto":
+        return amp
+    if device.type == "cpu":
+        from matcher.api import bf16_faster_on_cpu
+
+        return "bf16" if bf16_faster_on_cpu() else "none"
+    return "bf16"
+
+
 def autocast_factory(device: torch.device, amp: str):
-    """A zero-argument context factory for the configured mixed precision."""
-    if amp == "auto":
-        amp = "bf16"
+    """A zero-argument context factory for the configured mixed precision (``amp`` resolved by ``resolve_amp``)."""
+    amp = resolve_amp(device, amp)
     if amp == "none":
         return contextlib.nullcontext
     dtype = {"bf16": torch.bfloat16, "fp16": torch.float16}.get(amp)
@@ -275,9 +287,9 @@ class Trainer:
         self.opt = make_optimizer(self.model, cfg)
         self.rewarm_from: int | None = None  # the step a carry file was taken up at (see matcher.train.carry)
         self.sched = torch.optim.lr_scheduler.LambdaLR(self.opt, lr_lambda(cfg))
-        self.autocast = autocast_factory(self.device, cfg.train.amp)
-        amp = "bf16" if cfg.train.amp == "auto" else cfg.train.amp
-        self.scaler = torch.amp.GradScaler(self.device.type, enabled=(amp == "fp16"))
+        self.amp = resolve_amp(self.device, cfg.train.amp)
+        self.autocast = autocast_factory(self.device, self.amp)
+        self.scaler = torch.amp.GradScaler(self.device.type, enabled=(self.amp == "fp16"))
         self.ema = ModelEMA(self.model, cfg.train.ema_decay) if cfg.train.ema_decay > 0 else None
         self.step = 0
         self.best_score = -1.0
