@@ -47,9 +47,9 @@ def run(args: argparse.Namespace) -> int:
         tr = Trainer(cfg, out, resume=args.resume, carry=args.carry)
         if tr.is_main:
             update_marker(out, "train", TRAIN_FILES)
+        precision = "fp32" if tr.amp == "none" else f"{tr.amp} autocast"
         tr.log(f"model {cfg.model.preset}: {sum(p.numel() for p in tr.model.parameters()) / 1e6:.2f} M params on "
-               f"{tr.device} ({'fp32' if tr.amp == 'none' else tr.amp + ' autocast'}), world size {tr.world}, start step "
-               f"{tr.step}")
+               f"{tr.device} ({precision}), world size {tr.world}, start step {tr.step}")
         res = tr.fit(max_steps=args.max_steps, time_budget_min=args.time_budget)
         if res:
             tr.log(f"last validation score {res.get('score', 0):.4f}; best {tr.best_score:.4f} at step {tr.best_step}")

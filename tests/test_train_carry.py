@@ -113,4 +113,4 @@ def test_committed_carry_files_continue_their_configs():
     for path in sorted((root / "carry").glob("*.pt")):
         ck = read_carry(path)
         cfg = load_train_config(root / "configs" / f"train_{path.stem}.yaml")
-        assert ck["preset"] == cfg.model.preset and 0 < ck["step"] < cfg.optim.total_steps, path
+        assert ck["preset"] == cfg.model.preset and 0 < ck["step"] <= cfg.optim.total_steps, path  # a finished run: ==
