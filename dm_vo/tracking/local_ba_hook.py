@@ -154,12 +154,9 @@ class LocalBAHook:
         return replace(rel, T_kc=r.T_kc, rms_px=r.rms_px)
 
     def _icp_prior(self, kf: Keyframe, frame: Frame, T_kc: np.ndarray) -> PosePrior | None:
-        """The frame's depth ICP against its keyframe from ``T_kc``, None where it is not trusted. (Its time is
-        taken out of the geometry block it runs in.)"""
-        t0 = self.timings.get("tracking_icp", 0.0)
-        with self.timings.timed("tracking_icp"):
+        """The frame's depth ICP against its keyframe from ``T_kc``, None where it is not trusted."""
+        with self.timings.timed("tracking_icp", inside="geometry"):
             r = self.ba.icp_to_keyframe(kf.id, frame.depth, frame.intrinsics, T_kc)
-        self.timings["geometry"] = self.timings.get("geometry", 0.0) - (self.timings["tracking_icp"] - t0)
         if r is None:
             return None
         self.stats["icp_track_tried"] += 1

@@ -15,9 +15,14 @@ class Timings(dict):
         super().__init__({p: 0.0 for p in parts})
 
     @contextmanager
-    def timed(self, part: str) -> Iterator[None]:
+    def timed(self, part: str, inside: str | None = None) -> Iterator[None]:
+        """Add the block's wall time to ``part``; ``inside``: the part whose own timed block this one runs in, which
+        gives the time up, so that no second is counted twice."""
         t = time.perf_counter()
         try:
             yield
         finally:
-            self[part] = self.get(part, 0.0) + time.perf_counter() - t
+            dt = time.perf_counter() - t
+            self[part] = self.get(part, 0.0) + dt
+            if inside is not None:
+                self[inside] = self.get(inside, 0.0) - dt
