@@ -12,6 +12,7 @@ import errno
 import os
 import re
 import shutil
+import signal
 import sys
 import tempfile
 import time
@@ -109,19 +110,36 @@ def make_temp(path: str | os.PathLike, directory: bool = False) -> Path:
 
 
 @contextlib.contextmanager
+def _interrupts_deferred() -> Iterator[None]:
+    """Hold SIGINT/SIGTERM back while a temporary is created, so an interrupt cannot land between its creation
+    and the ``try`` that removes it (the handler runs when the mask is lifted, where the caller already cleans up)."""
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+@contextlib.contextmanager
 def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """Yield a temporary file path beside ``path``; on success it is renamed onto ``path``.
 
     The temporary file lives in the same directory so ``os.replace`` is atomic. On error it is removed.
     """
     path = Path(path)
-    tmp_path = make_temp(path)
-    os.chmod(tmp_path, 0o666 & ~_umask())  # mkstemp makes 0600; results should get normal permissions
+    tmp_path: Path | None = None
     try:
+        with _interrupts_deferred():
+            tmp_path = make_temp(path)
+            os.chmod(tmp_path, 0o666 & ~_umask())  # mkstemp makes 0600; results should get normal permissions
         yield tmp_path
         os.replace(tmp_path, path)
     except BaseException:
-        tmp_path.unlink(missing_ok=True)
+        if tmp_path is not None:
+            tmp_path.unlink(missing_ok=True)
         raise
 
 
@@ -160,27 +178,31 @@ def atomic_dir(path: str | os.PathLike, overwrite: bool = True, command: str | N
     existing file or link is never replaced by the folder.
     """
     path = Path(path)
-    tmp = make_temp(path, directory=True)
-    os.chmod(tmp, 0o777 & ~_umask())
+    tmp: Path | None = None
     try:
+        with _interrupts_deferred():
+            tmp = make_temp(path, directory=True)
+            os.chmod(tmp, 0o777 & ~_umask())
         yield tmp
-        if command is not None:
-            from dm_vo.output_guard import write_marker
+        with _interrupts_deferred():  # an interrupt between the two renames below would lose both results
+            if command is not None:
+                from dm_vo.output_guard import write_marker
 
-            write_marker(tmp, command)
-        if os.path.lexists(path):
-            if not overwrite:
-                raise FileExistsError(errno.EEXIST, "already exists", str(path))
-            if os.path.islink(path) or not path.is_dir():
-                raise NotADirectoryError(errno.ENOTDIR, "exists and is not a folder; not replaced", str(path))
-            if not _exchange(tmp, path):  # the old result moves into tmp, removed below
-                old = path.with_name(f"{_temp_prefix(path)}old.tmp")
-                os.replace(path, old)
+                write_marker(tmp, command)
+            if os.path.lexists(path):
+                if not overwrite:
+                    raise FileExistsError(errno.EEXIST, "already exists", str(path))
+                if os.path.islink(path) or not path.is_dir():
+                    raise NotADirectoryError(errno.ENOTDIR, "exists and is not a folder; not replaced", str(path))
+                if not _exchange(tmp, path):  # the old result moves into tmp, removed below
+                    old = path.with_name(f"{_temp_prefix(path)}old.tmp")
+                    os.replace(path, old)
+                    os.replace(tmp, path)
+                    tmp = old
+                shutil.rmtree(tmp, ignore_errors=True)
+            else:
                 os.replace(tmp, path)
-                tmp = old
-            shutil.rmtree(tmp, ignore_errors=True)
-        else:
-            os.replace(tmp, path)
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
         raise

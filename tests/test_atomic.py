@@ -96,3 +96,48 @@ def test_next_write_into_the_same_place_cleans_up(tmp_path, capsys):
     write_text_atomic(tmp_path / "out.json", "{}")
     assert not stale.exists() and (tmp_path / "out.json").read_text() == "{}"
     assert "removed a temporary left by an interrupted dm-vo" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("directory", [False, True])
+def test_interrupt_while_the_temporary_is_made_leaves_nothing(tmp_path, monkeypatch, directory):
+    import signal
+
+    import dm_vo.atomic as atomic
+
+    real = atomic.make_temp
+
+    def make_then_interrupted(path, directory=False):
+        t = real(path, directory=directory)
+        os.kill(os.getpid(), signal.SIGINT)  # lands right after creation, before the caller holds the name
+        return t
+
+    monkeypatch.setattr(atomic, "make_temp", make_then_interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        with (atomic_dir if directory else atomic_path)(tmp_path / "res") as tmp:
+            (tmp / "x").write_text("1") if directory else tmp.write_text("1")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_interrupt_between_the_fallback_renames_keeps_a_complete_result(tmp_path, monkeypatch):
+    import signal
+
+    import dm_vo.atomic as atomic
+
+    out = tmp_path / "res"
+    with atomic_dir(out, command="run") as tmp:
+        (tmp / "summary.json").write_text("old")
+    monkeypatch.setattr(atomic, "_exchange", lambda a, b: False)  # a file system without RENAME_EXCHANGE
+    real_replace, calls = os.replace, []
+
+    def replace_then_interrupted(a, b):
+        real_replace(a, b)
+        calls.append(b)
+        if len(calls) == 1:  # the old result has moved aside, the new one is not in place yet
+            os.kill(os.getpid(), signal.SIGINT)
+
+    monkeypatch.setattr(os, "replace", replace_then_interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        with atomic_dir(out, command="run") as tmp:
+            (tmp / "summary.json").write_text("new")
+    monkeypatch.undo()
+    assert (out / "summary.json").read_text() == "new" and sorted(p.name for p in tmp_path.iterdir()) == ["res"]

@@ -304,8 +304,8 @@ def test_sigterm_mid_run_leaves_no_output_and_no_temporary(world, tmp_path):
     assert p.poll() is None, p.communicate()[1]  # still running, its temporary folder exists
     p.send_signal(signal.SIGTERM)
     out, err = p.communicate(timeout=60)
-    assert p.returncode == 143 and "Traceback" not in err and "terminated" in err.splitlines()[-1]
-    assert sorted(x.name for x in tmp_path.iterdir()) == ["long"]
+    assert p.returncode == 143 and "Traceback" not in err and "terminated" in err.splitlines()[-1], (p.returncode, err)
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["long"], err
 
 
 @pytest.fixture(scope="module", autouse=True)
