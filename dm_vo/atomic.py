@@ -15,6 +15,7 @@ import shutil
 import signal
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Iterator
@@ -111,16 +112,30 @@ def make_temp(path: str | os.PathLike, directory: bool = False) -> Path:
 
 @contextlib.contextmanager
 def _interrupts_deferred() -> Iterator[None]:
-    """Hold SIGINT/SIGTERM back while a temporary is created, so an interrupt cannot land between its creation
-    and the ``try`` that removes it (the handler runs when the mask is lifted, where the caller already cleans up)."""
-    if not hasattr(signal, "pthread_sigmask"):
+    """Hold SIGINT/SIGTERM back for a few file operations, so an interrupt can land neither between a temporary's
+    creation and the ``try`` that removes it nor between two renames; it is acted on when the block ends.
+
+    Python runs signal handlers in the main thread only, so a block elsewhere cannot be interrupted anyway. The
+    handlers are swapped rather than the signals masked: a process-directed signal goes to any thread that does
+    not mask it (torch's workers), and Python would still run its handler in the main thread at once.
+    """
+    if threading.current_thread() is not threading.main_thread():
         yield
         return
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+    held: list[int] = []
+    wanted = (signal.SIGINT, signal.SIGTERM)
+    previous = {s: signal.signal(s, lambda signum, frame: held.append(signum)) for s in wanted}
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        for s, handler in previous.items():
+            signal.signal(s, signal.SIG_DFL if handler is None else handler)
+        if held:
+            handler = previous[held[0]]
+            if callable(handler):
+                handler(held[0], None)
+            elif handler in (None, signal.SIG_DFL):
+                signal.raise_signal(held[0])
 
 
 @contextlib.contextmanager

@@ -98,8 +98,21 @@ def test_next_write_into_the_same_place_cleans_up(tmp_path, capsys):
     assert "removed a temporary left by an interrupted dm-vo" in capsys.readouterr().err
 
 
+@pytest.fixture
+def other_thread():
+    """A second live thread, as torch's workers are in a real run: a process-directed signal may go to it."""
+    import threading
+
+    stop = threading.Event()
+    t = threading.Thread(target=stop.wait, daemon=True)
+    t.start()
+    yield
+    stop.set()
+    t.join()
+
+
 @pytest.mark.parametrize("directory", [False, True])
-def test_interrupt_while_the_temporary_is_made_leaves_nothing(tmp_path, monkeypatch, directory):
+def test_interrupt_while_the_temporary_is_made_leaves_nothing(tmp_path, monkeypatch, directory, other_thread):
     import signal
 
     import dm_vo.atomic as atomic
@@ -118,7 +131,7 @@ def test_interrupt_while_the_temporary_is_made_leaves_nothing(tmp_path, monkeypa
     assert list(tmp_path.iterdir()) == []
 
 
-def test_interrupt_between_the_fallback_renames_keeps_a_complete_result(tmp_path, monkeypatch):
+def test_interrupt_between_the_fallback_renames_keeps_a_complete_result(tmp_path, monkeypatch, other_thread):
     import signal
 
     import dm_vo.atomic as atomic
