@@ -10,7 +10,7 @@ import argparse
 import importlib
 import sys
 
-COMMANDS = ["run", "map", "relocalize", "match", "synth", "eval", "train", "bench"]
+COMMANDS = ["run", "map", "relocalize", "match", "synth", "convert", "eval", "train", "bench"]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -2,10 +2,15 @@
 # (sessions 10, 15-19) lowered ScanNet15; the issue asks for supervision with true geometry on real images. This run
 # fine-tunes v5 with a real Kinect sequence as the wide source: TUM RGB-D fr1/rpy (CC BY 4.0; 723 frames, every 3rd
 # kept -> 239 at 10 Hz, undistorted with the fr1 calibration, depth in mm, mocap poses slerped to the colour times;
-# converted into the ScanNet layout in work_data/real/tum_fr1_rpy, not in git; its README there says how, with a
-# depth-reprojection check: median relative residual 0.012). Labels from depth + pose as LoFTR's on ScanNet, the
-# occlusion check at 5 %, gaps 10-60 (1-6 s: fast roll/pitch/yaw, motion blur). The rendered scenes stay in the mix,
-# sampled at wide baselines as well, so the run does not forget them: homography 0.2 / rendered wide 0.4 / real 0.4.
+# converted into the ScanNet layout in work_data/real/tum_fr1_rpy, not in git. From the TUM download (or the copy
+# in github.com/jmstark/gpu_odometry@aec7c853, data/, the one used):
+#   dm-vo convert rgbd_dataset_freiburg1_rpy work_data/real/tum_fr1_rpy --every 3
+# (the session-20 run read a conversion made by a one-off script before `dm-vo convert` existed: the same poses to
+# 1e-9 where the frames coincide, but it dropped the 7 frames without depth before taking every third: 239 frames
+# against the command's 241). Depth reprojection checked: median relative residual 0.012 on 5 pairs 10-30 frames
+# apart. Labels from depth and pose as LoFTR's on ScanNet, the occlusion check at 5 %, gaps 10-60 (1-6 s: fast
+# roll/pitch/yaw, motion blur). The rendered scenes stay in the mix, sampled at wide baselines as well, so the run
+# does not forget them: homography 0.2 / rendered wide 0.4 / real 0.4.
 # Caveat: fr1/rpy films the same desk as fr1/xyz, the VO's development sequence; a matcher trained on it has seen
 # that room, so its fr1/xyz VO numbers are same-room numbers. The matcher's evaluation sets (ScanNet pairs, TUM fr2
 # desk, fr3 office) are other rooms.

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from dm_vo.geometry.transforms import (invert_pose, make_pose, orthonormalize, quat_to_rot, rot_to_quat,
-                                       rotation_angle, rotation_angle_deg)
+from dm_vo.geometry.transforms import (interpolate_pose, invert_pose, make_pose, orthonormalize, quat_to_rot,
+                                       rot_to_quat, rotation_angle, rotation_angle_deg)
 
 
 def _poses(n: int, seed: int = 0) -> np.ndarray:
@@ -50,3 +50,14 @@ def test_orthonormalize_and_quaternions():
     np.testing.assert_array_equal(O[:3, 3], T[:3, 3])
     q = rot_to_quat(T[:3, :3])
     assert q[3] >= 0 and np.allclose(quat_to_rot(q), T[:3, :3], atol=1e-12)
+
+
+def test_interpolate_pose_follows_the_geodesic():
+    T0, T1 = _poses(2, seed=4)
+    np.testing.assert_allclose(interpolate_pose(T0, T1, 0.0), T0, atol=1e-12)
+    np.testing.assert_allclose(interpolate_pose(T0, T1, 1.0), T1, atol=1e-12)
+    mid = interpolate_pose(T0, T1, 0.25)
+    full = rotation_angle(T0[:3, :3].T @ T1[:3, :3])
+    assert np.isclose(rotation_angle(T0[:3, :3].T @ mid[:3, :3]), 0.25 * full)
+    assert np.isclose(rotation_angle(mid[:3, :3].T @ T1[:3, :3]), 0.75 * full)  # on the arc, not off it
+    np.testing.assert_allclose(mid[:3, 3], 0.75 * T0[:3, 3] + 0.25 * T1[:3, 3])

@@ -257,6 +257,32 @@ def test_tum_unknown_camera_and_missing_file(tmp_path):
     assert "missing.png" in one_line(e)
 
 
+def test_tum_camera_named_by_the_rgb_list_header(tmp_path):
+    root, _ = make_tum(tmp_path / "mysequence", n=2, gt=False)
+    text = (root / "rgb.txt").read_text()
+    (root / "rgb.txt").write_text("# color images\n# file: 'rgbd_dataset_freiburg1_rpy.bag'\n" + text)
+    f = next(iter(open_source(root)))
+    assert f.intrinsics.fx == 517.3 and f.intrinsics.dist[0] == 0.2624
+
+
+def test_tum_ground_truth_nearest_or_interpolated(tmp_path):
+    root, t_rgb = make_tum(tmp_path / "fr2_gt", n=4, gt=False)
+    tg = np.arange(t_rgb[0] - 0.05, t_rgb[-1] + 0.05, 0.01) + 0.004  # mocap samples 4 ms off the frame times
+    true = lambda t: pose((t - t_rgb[0]) * 100)  # noqa: E731  (the motion is linear in time: pose(i) at 10 ms steps)
+    write_tum(root / "groundtruth.txt", Trajectory(tg, np.stack([true(t) for t in tg])))
+    nearest, linear = (list(open_source(root, gt_interpolation=m)) for m in ("nearest", "linear"))
+    for a, b, t in zip(nearest, linear, t_rgb):
+        np.testing.assert_allclose(b.gt_pose, true(t), atol=2e-5)  # the file holds 6 decimals
+        assert np.abs(a.gt_pose[:3, 3] - true(t)[:3, 3]).max() > 1e-4  # the nearest sample, 4 ms away
+    gap = tg[(tg < t_rgb[1] - 0.03) | (tg > t_rgb[1] + 0.005)]  # frame 1's samples: 36 ms before, 14 ms after
+    write_tum(root / "groundtruth.txt", Trajectory(gap, np.stack([true(t) for t in gap])))
+    f = list(open_source(root, gt_interpolation="linear"))[1]
+    assert f.gt_pose is not None and not np.allclose(f.gt_pose, true(t_rgb[1]), atol=1e-4)  # nearest in the gap
+    with pytest.raises(DmVoError) as e:
+        open_source(root, gt_interpolation="cubic")
+    assert "nearest or linear" in one_line(e)
+
+
 def test_tum_nonmonotonic(tmp_path):
     root, t = make_tum(tmp_path / "fr2_z", n=3, gt=False)
     lines = (root / "rgb.txt").read_text().splitlines()

@@ -44,6 +44,15 @@ def orthonormalize(T: np.ndarray) -> np.ndarray:
     return T
 
 
+def interpolate_pose(T0: np.ndarray, T1: np.ndarray, alpha: float) -> np.ndarray:
+    """The pose a fraction ``alpha`` of the way from T0 to T1: translation linear, rotation along the geodesic
+    (slerp), as ground truth sampled at 100 Hz is read at a camera's own timestamps."""
+    R0, R1 = T0[:3, :3], T1[:3, :3]
+    step = Rotation.from_matrix(R0.T @ R1).as_rotvec()
+    R = R0 @ Rotation.from_rotvec(alpha * step).as_matrix()
+    return make_pose(R, (1.0 - alpha) * T0[:3, 3] + alpha * T1[:3, 3])
+
+
 def quat_to_rot(q_xyzw: np.ndarray) -> np.ndarray:
     """Unit quaternion (x, y, z, w) to a rotation matrix (normalises first)."""
     x, y, z, w = np.asarray(q_xyzw, dtype=float) / np.linalg.norm(q_xyzw)

@@ -18,6 +18,7 @@ from dm_vo.types import Intrinsics
 BAD_FRAME_POLICIES = ("error", "skip")
 TRUNCATED_POLICIES = ("warn", "error")
 NONMONOTONIC_POLICIES = ("error", "skip")
+GT_INTERPOLATIONS = ("nearest", "linear")
 
 
 @dataclass
@@ -31,6 +32,10 @@ class SourceConfig:
     on_truncated: "warn" yields every readable frame of a truncated log then stops with a warning; "error" raises
     after the readable frames.
     on_nonmonotonic: "error" raises when a frame's timestamp is not after the previous one; "skip" drops the frame.
+    gt_interpolation (TUM and image folders with a ground-truth file): "nearest" takes the ground-truth pose nearest
+    in time (as the TUM benchmark's tools associate, so ATE numbers compare); "linear" interpolates between the two
+    poses around the frame's time when both lie within gt_tolerance_s (slerp; exact poses for training labels),
+    else takes the nearest.
     """
 
     topic: str | None = None
@@ -41,6 +46,7 @@ class SourceConfig:
     use_depth: bool = True
     depth_tolerance_s: float = 0.02
     gt_tolerance_s: float = 0.02
+    gt_interpolation: str = "nearest"
     fps: float = 30.0
     start: int = 0
     step: int = 1
@@ -78,6 +84,8 @@ class SourceConfig:
             raise bad("on_truncated", self.on_truncated, " or ".join(TRUNCATED_POLICIES))
         if self.on_nonmonotonic not in NONMONOTONIC_POLICIES:
             raise bad("on_nonmonotonic", self.on_nonmonotonic, " or ".join(NONMONOTONIC_POLICIES))
+        if self.gt_interpolation not in GT_INTERPOLATIONS:
+            raise bad("gt_interpolation", self.gt_interpolation, " or ".join(GT_INTERPOLATIONS))
         if int(self.step) < 1:
             raise bad("step", self.step, "an integer >= 1")
         if int(self.start) < 0:
@@ -111,7 +119,7 @@ class SourceConfig:
         if self.intrinsics is not None and not isinstance(self.intrinsics, (str, Intrinsics, CameraSpec)):
             raise bad("intrinsics", self.intrinsics, "'fx,fy,cx,cy[,k1,..]' or a file path")
         for name, allowed in (("on_bad_frame", BAD_FRAME_POLICIES), ("on_truncated", TRUNCATED_POLICIES),
-                              ("on_nonmonotonic", NONMONOTONIC_POLICIES)):
+                              ("on_nonmonotonic", NONMONOTONIC_POLICIES), ("gt_interpolation", GT_INTERPOLATIONS)):
             if not isinstance(getattr(self, name), str):
                 raise bad(name, getattr(self, name), " or ".join(allowed))
 

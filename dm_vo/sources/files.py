@@ -132,6 +132,27 @@ def associate(t_query: np.ndarray, t_ref: np.ndarray, tol: float) -> np.ndarray:
     return out
 
 
+def poses_at(t_query: np.ndarray, t_ref: np.ndarray, poses: np.ndarray, tol: float,
+             interpolation: str = "nearest") -> list[np.ndarray | None]:
+    """Ground-truth poses [N,4,4] (times ``t_ref``) read at each query time: the nearest within ``tol``
+    seconds, or with ``interpolation="linear"`` interpolated between the two around it when both are within ``tol``
+    (``dm_vo.geometry.transforms.interpolate_pose``); None where no pose is that close."""
+    idx = associate(t_query, t_ref, tol)
+    out = [poses[j].copy() if j >= 0 else None for j in idx]
+    if interpolation != "linear" or len(t_ref) < 2:
+        return out
+    from dm_vo.geometry.transforms import interpolate_pose
+
+    order = np.argsort(np.asarray(t_ref, dtype=float), kind="stable")
+    t_ref, poses = np.asarray(t_ref, dtype=float)[order], np.asarray(poses)[order]
+    hi = np.clip(np.searchsorted(t_ref, t_query), 1, len(t_ref) - 1)
+    for k, (t, j) in enumerate(zip(np.asarray(t_query, dtype=float), hi)):
+        t0, t1 = t_ref[j - 1], t_ref[j]
+        if t0 <= t <= t1 and t1 > t0 and t - t0 <= tol + 1e-9 and t1 - t <= tol + 1e-9:
+            out[k] = interpolate_pose(poses[j - 1], poses[j], (t - t0) / (t1 - t0))
+    return out
+
+
 def monotonic_keep(ts: np.ndarray, names: Sequence[str], policy: str, where: str) -> np.ndarray:
     """Boolean mask of frames whose timestamp is after every earlier kept one; raises under policy "error"."""
     keep = np.ones(len(ts), dtype=bool)

@@ -4,7 +4,8 @@ Images: *.png / *.jpg / *.jpeg / *.bmp / *.tif(f) directly in the folder, in nat
 Intrinsics: ``--intrinsics`` (numbers or a file), else ``intrinsics.txt`` in the folder (see ``intrinsics.py``).
 Timestamps, first that applies: ``timestamps.txt`` (one time per image in name order, or "time name" lines),
 file names that are numbers (TUM style ``1341847980.722988.png``), else index / fps (30 by default).
-Ground truth: ``groundtruth.tum`` (TUM trajectory) associated by nearest time within ``gt_tolerance_s``.
+Ground truth: ``groundtruth.tum`` (TUM trajectory) read at each frame time within ``gt_tolerance_s``
+(``gt_interpolation``: nearest, or interpolated).
 Depth: ``depth/<same stem>.png`` (uint16 mm) when present, paired by name.
 
 The synthetic writer's layout (docs/formats.md) also works: ``OUT/images/*`` with ``OUT/depth/``,
@@ -24,11 +25,11 @@ from dm_vo.sources.config import SourceConfig
 from dm_vo.sources.files import (
     FileEntry,
     FileFrameSource,
-    associate,
     check_image_files,
     list_images,
     monotonic_keep,
     parse_time,
+    poses_at,
     select_entries,
 )
 from dm_vo.sources.intrinsics import INTRINSICS_FILE_NAMES, CameraSpec, load_intrinsics_file, resolve_intrinsics_arg
@@ -138,8 +139,8 @@ def ImageFolderSource(folder: str | Path, cfg: SourceConfig | None = None) -> Fi
         from dm_vo.trajectory_io import read_tum
 
         gt = read_tum(gt_file)
-        idx = associate(np.array([e.timestamp for e in entries]), gt.timestamps, cfg.gt_tolerance_s)
-        for e, j in zip(entries, idx):
-            e.gt_pose = gt.poses[j].copy() if j >= 0 else None
-        has_gt = bool(np.any(idx >= 0))
+        times = np.array([e.timestamp for e in entries])
+        for e, pose in zip(entries, poses_at(times, gt.timestamps, gt.poses, cfg.gt_tolerance_s, cfg.gt_interpolation)):
+            e.gt_pose = pose
+        has_gt = any(e.gt_pose is not None for e in entries)
     return FileFrameSource(folder, entries, camera, cfg, has_depth=has_depth, has_gt=has_gt)

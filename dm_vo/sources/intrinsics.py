@@ -208,7 +208,12 @@ def check_distortion_model(model: str, coeffs, where: str) -> None:
 
 def tum_camera_for_path(path: str | Path) -> CameraSpec | None:
     """The TUM RGB-D camera named in a path ("freiburg2", "fr2", "tum_fr3_office", ...), or None."""
-    text = str(Path(path).resolve()).lower()
+    return tum_camera_named_in(str(Path(path).resolve()))
+
+
+def tum_camera_named_in(text: str) -> CameraSpec | None:
+    """The TUM RGB-D camera a text names (a path, or an rgb.txt header's ``file: 'rgbd_dataset_freiburg1_rpy.bag'``)."""
+    text = text.lower()
     hits = re.findall(r"(?:freiburg|(?<![a-z])fr)[_\- ]?([123])(?![0-9])", text)
     if not hits:
         return None

@@ -4,7 +4,8 @@
 metres) and ground truth are associated with each colour frame by nearest timestamp within 0.02 s
 (``depth_tolerance_s`` / ``gt_tolerance_s``); colour frames without a partner get ``None``, so differing
 rgb / depth counts are normal here. Intrinsics: ``--intrinsics``, else ``intrinsics.txt`` in the directory,
-else the published fr1 / fr2 / fr3 calibration when the path names the camera (``freiburg2``, ``fr2``, ...).
+else the published fr1 / fr2 / fr3 calibration when the path names the camera (``freiburg2``, ``fr2``, ...) or
+the official ``rgb.txt`` header does (``# file: 'rgbd_dataset_freiburg1_rpy.bag'``).
 """
 
 from __future__ import annotations
@@ -23,9 +24,16 @@ from dm_vo.sources.files import (
     check_image_files,
     monotonic_keep,
     parse_time,
+    poses_at,
     select_entries,
 )
-from dm_vo.sources.intrinsics import INTRINSICS_FILE_NAMES, load_intrinsics_file, resolve_intrinsics_arg, tum_camera_for_path
+from dm_vo.sources.intrinsics import (
+    INTRINSICS_FILE_NAMES,
+    load_intrinsics_file,
+    resolve_intrinsics_arg,
+    tum_camera_for_path,
+    tum_camera_named_in,
+)
 from dm_vo.text_files import read_text_lines
 from dm_vo.trajectory_io import read_tum
 
@@ -35,6 +43,14 @@ TUM_DEPTH_FACTOR = 5000.0
 
 def is_tum_dir(path: Path) -> bool:
     return (path / "rgb.txt").is_file()
+
+
+def _recorded_bag_name(rgb_txt: Path) -> str:
+    """The bag named by the ``# file: '...'`` line of an official TUM list header ("" if none)."""
+    for line in read_text_lines(rgb_txt, "TUM rgb.txt")[:5]:
+        if line.startswith("#") and "file:" in line:
+            return line.split("file:", 1)[1]
+    return ""
 
 
 def read_file_list(path: Path) -> tuple[np.ndarray, list[Path]]:
@@ -85,10 +101,9 @@ def TumRgbdSource(root: str | Path, cfg: SourceConfig | None = None) -> FileFram
     has_gt = False
     if (root / "groundtruth.txt").is_file():
         gt = read_tum(root / "groundtruth.txt")
-        idx = associate(times, gt.timestamps, cfg.gt_tolerance_s)
-        for e, j in zip(entries, idx):
-            e.gt_pose = gt.poses[j].copy() if j >= 0 else None
-        has_gt = bool(np.any(idx >= 0))
+        for e, pose in zip(entries, poses_at(times, gt.timestamps, gt.poses, cfg.gt_tolerance_s, cfg.gt_interpolation)):
+            e.gt_pose = pose
+        has_gt = any(e.gt_pose is not None for e in entries)
     camera = resolve_intrinsics_arg(cfg.intrinsics)
     if camera is None:
         for name in INTRINSICS_FILE_NAMES:
@@ -96,11 +111,11 @@ def TumRgbdSource(root: str | Path, cfg: SourceConfig | None = None) -> FileFram
                 camera = load_intrinsics_file(root / name)
                 break
     if camera is None:
-        camera = tum_camera_for_path(root)
+        camera = tum_camera_for_path(root) or tum_camera_named_in(_recorded_bag_name(root / "rgb.txt"))
         if camera is None:
             raise DmVoError(
-                f"{root}: no intrinsics and the path names no TUM camera (freiburg1/2/3, fr1/2/3); pass --intrinsics "
-                "fx,fy,cx,cy[,k1,k2,p1,p2,k3]"
+                f"{root}: no intrinsics, and neither the path nor rgb.txt's header names a TUM camera (freiburg1/2/3, "
+                "fr1/2/3); pass --intrinsics fx,fy,cx,cy[,k1,k2,p1,p2,k3]"
             )
         log.info("%s: using the %s", root, camera.origin)
     src = FileFrameSource(root, entries, camera, cfg, has_depth=has_depth, has_gt=has_gt)

@@ -32,9 +32,9 @@ FORMATS = tuple(WRITERS)
 
 def write_sequence(frames: Iterable[Frame], out: str | os.PathLike, fmt: str, *, depth: bool = True,
                    jpeg_quality: int = 90, overwrite: bool = False,
-                   on_frame: Callable[[Frame], None] | None = None) -> Path:
+                   on_frame: Callable[[Frame], None] | None = None, command: str = "synth") -> Path:
     """Write ``frames`` to ``out`` in format ``fmt``; returns the path written. ``on_frame`` sees each frame
-    after it is written (progress bars)."""
+    after it is written (progress bars); ``command`` is the dm-vo command the result is marked as written by."""
     if fmt not in WRITERS:
         raise DmVoError(f"{fmt!r}: unknown format; choose one of {', '.join(FORMATS)}")
     if not 1 <= int(jpeg_quality) <= 100:
@@ -45,7 +45,7 @@ def write_sequence(frames: Iterable[Frame], out: str | os.PathLike, fmt: str, *,
         raise DmVoError(f"{out}: already exists; choose another output or pass --force to replace it")
     if cls.single_file and out.is_dir():
         raise DmVoError(f"{out}: is a directory; {fmt} writes one .mcap file, give a file name")
-    ctx = atomic_path(out) if cls.single_file else atomic_dir(out, overwrite=True, command="synth")
+    ctx = atomic_path(out) if cls.single_file else atomic_dir(out, overwrite=True, command=command)
     with ctx as tmp:
         w = cls(Path(tmp), depth=depth, jpeg_quality=int(jpeg_quality))
         try:
