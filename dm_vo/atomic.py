@@ -183,6 +183,16 @@ def _exchange(a: Path, b: Path) -> bool:
     raise OSError(err, os.strerror(err), str(b))
 
 
+def _remove_tree(path: Path, attempts: int = 5) -> None:
+    """Remove a temporary folder, trying again briefly while it is not empty: a library thread (the rerun
+    recording's writer) may still be closing a file in it when the main thread unwinds."""
+    for k in range(attempts):
+        shutil.rmtree(path, ignore_errors=True)
+        if not os.path.lexists(path):
+            return
+        time.sleep(0.05 * (k + 1))
+
+
 @contextlib.contextmanager
 def atomic_dir(path: str | os.PathLike, overwrite: bool = True, command: str | None = None) -> Iterator[Path]:
     """Yield a temporary directory beside ``path``; on success it replaces ``path`` as a whole.
@@ -219,5 +229,5 @@ def atomic_dir(path: str | os.PathLike, overwrite: bool = True, command: str | N
                 os.replace(tmp, path)
     except BaseException:
         if tmp is not None:
-            shutil.rmtree(tmp, ignore_errors=True)
+            _remove_tree(tmp)
         raise

@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -154,3 +155,25 @@ def test_interrupt_between_the_fallback_renames_keeps_a_complete_result(tmp_path
             (tmp / "summary.json").write_text("new")
     monkeypatch.undo()
     assert (out / "summary.json").read_text() == "new" and sorted(p.name for p in tmp_path.iterdir()) == ["res"]
+
+
+def test_failed_folder_write_is_removed_even_while_another_thread_closes_a_file_in_it(tmp_path, monkeypatch):
+    import shutil
+
+    import dm_vo.atomic as atomic
+
+    real, calls = shutil.rmtree, []
+
+    def racing_rmtree(path, ignore_errors=False):
+        real(path, ignore_errors=ignore_errors)
+        calls.append(path)
+        if len(calls) == 1:  # a writer thread (the rerun recording's) flushes its file into the folder just after
+            Path(path).mkdir()
+            (Path(path) / "recording.rrd").write_bytes(b"late")
+
+    monkeypatch.setattr(atomic.shutil, "rmtree", racing_rmtree)
+    with pytest.raises(KeyboardInterrupt):
+        with atomic_dir(tmp_path / "res", command="run") as tmp:
+            (tmp / "summary.json").write_text("half")
+            raise KeyboardInterrupt
+    assert len(calls) == 2 and list(tmp_path.iterdir()) == []
