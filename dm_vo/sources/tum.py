@@ -2,7 +2,8 @@
 
 ``rgb.txt`` / ``depth.txt`` ("time path" lines), ``groundtruth.txt`` (TUM trajectory). Depth (PNG, raw / 5000 =
 metres) and ground truth are associated with each colour frame by nearest timestamp within 0.02 s
-(``depth_tolerance_s`` / ``gt_tolerance_s``); colour frames without a partner get ``None``, so differing
+(``depth_tolerance_s`` / ``gt_tolerance_s``; ``gt_interpolation: linear`` slerps the ground truth to the frame
+time instead); colour frames without a partner get ``None``, so differing
 rgb / depth counts are normal here. Intrinsics: ``--intrinsics``, else ``intrinsics.txt`` in the directory,
 else the published fr1 / fr2 / fr3 calibration when the path names the camera (``freiburg2``, ``fr2``, ...) or
 the official ``rgb.txt`` header does (``# file: 'rgbd_dataset_freiburg1_rpy.bag'``).
