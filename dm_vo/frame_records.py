@@ -43,6 +43,20 @@ class FrameRecords:
             row["has_gt"] = True
         self._n_last += 1
 
+    def last_index(self) -> int | None:
+        """The frame index of the newest row (None: no rows)."""
+        return int(self._chunks[-1][self._n_last - 1]["index"]) if self._chunks and self._n_last else None
+
+    def drop_last(self) -> None:
+        """Remove the newest row (a tracked frame that is being made a keyframe gets a keyframe row instead)."""
+        if not self._chunks or not self._n_last:
+            raise IndexError("no rows to drop")
+        self._chunks[-1][self._n_last - 1] = np.zeros((), RECORD_DTYPE)
+        self._n_last -= 1
+        if self._n_last == 0 and len(self._chunks) > 1:
+            self._chunks.pop()
+            self._n_last = self._chunk_rows
+
     def scale_translations(self, kf_id: int, factor: float) -> int:
         """Multiply the translation of every frame stored against keyframe ``kf_id`` by ``factor`` (its structure
         was rescaled: a monocular frame's translation is in units of its keyframe's points). Rows changed."""

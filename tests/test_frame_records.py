@@ -49,3 +49,18 @@ def test_scale_translations_touches_one_keyframes_rows_across_chunks():
     np.testing.assert_array_equal(after["T_kc"][~mine], before["T_kc"][~mine])
     np.testing.assert_array_equal(after["T_kc"][:, :, :3], before["T_kc"][:, :, :3])  # rotations untouched
     assert rec.scale_translations(7, 2.0) == 0
+
+
+def test_drop_last_across_a_chunk_boundary():
+    rec = FrameRecords(chunk_rows=2)
+    assert rec.last_index() is None
+    for i in range(5):
+        rec.append(i, 0.1 * i, 0, np.eye(4), None)
+    rec.drop_last()  # row 4, alone in the third chunk
+    rec.drop_last()
+    assert len(rec) == 3 and rec.last_index() == 2 and rec.rows()["index"].tolist() == [0, 1, 2]
+    rec.append(7, 0.7, 1, np.eye(4), None)
+    assert rec.rows()["index"].tolist() == [0, 1, 2, 7] and not rec.rows()["has_gt"].any()
+    for _ in range(4):
+        rec.drop_last()
+    assert len(rec) == 0 and rec.last_index() is None

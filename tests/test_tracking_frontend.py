@@ -297,3 +297,36 @@ def test_monocular_keyframes_reach_the_loop_detector_with_their_points(frames):
     for e in events:  # the same triangulated points as the map gets (local BA is off)
         uv, z = loops.points[e.kf_id]
         assert np.array_equal(uv, e.points_uv) and np.array_equal(z, e.points_depth) and e.depth is None
+
+
+@pytest.mark.parametrize("use_depth", [False, True])
+def test_a_frame_no_keyframe_tracks_is_tracked_against_the_frame_before(frames, use_depth, monkeypatch):
+    """The keyframe out of reach (forced here for one frame): the tracked frame before becomes a keyframe and the
+    frame is tracked against it, with one trajectory row per frame; with the rescue off it is not tracked."""
+    from dm_vo.tracking.recent import RecentTracker
+
+    statuses = []
+    base = drive(Frontend(create_matcher("sift"), FrontendConfig(use_depth=use_depth)), frames,
+                 lambda r: statuses.append(r.status))
+    k = next(i for i in range(12, len(frames)) if statuses[i - 1] == statuses[i] == "tracked")
+    real = RecentTracker.track
+
+    def out_of_reach(self, frame, feats, refine, strict):
+        kf, rel, tried = real(self, frame, feats, refine, strict)
+        return (kf, None, tried) if frame.index == k else (kf, rel, tried)
+
+    monkeypatch.setattr(RecentTracker, "track", out_of_reach)
+    for rescue in (True, False):
+        fe = Frontend(create_matcher("sift"), FrontendConfig(use_depth=use_depth, rescue_from_previous=rescue,
+                                                             relocalize=False))
+        results = []
+        tr = drive(fe, frames, results.append)
+        r = results[k]
+        if rescue:
+            assert r.status == "tracked" and "the frame before became keyframe" in r.reason
+            assert [e.frame.index for e in r.keyframes] == [k - 1] and fe.stats["rescued"] == 1
+            assert len(tr.timestamps) == len(set(tr.timestamps.tolist())) == len(base.timestamps)
+            rmse, path = ate(tr, "sim3" if not use_depth else "se3")
+            assert rmse < (0.05 * path if not use_depth else 0.01)
+        else:
+            assert r.status == "lost" and fe.stats["rescued"] == 0

@@ -39,6 +39,7 @@ frontend:
   kf_translation_ratio: 0.12
   min_track_inliers: 20
   max_lost_frames: 3
+  rescue_from_previous: true  # untracked frame: the tracked frame before it becomes a keyframe and is tried first
   blank_std: 3.0
   blur_ratio: 0.1
   use_depth: true

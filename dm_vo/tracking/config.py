@@ -20,6 +20,9 @@ class FrontendConfig:
     kf_translation_ratio: float = 0.12  # ... or translation above this fraction of the median scene depth
     min_track_inliers: int = 20  # fewer: the frame is not tracked
     max_lost_frames: int = 3  # consecutive untracked frames before a new segment starts
+    # a frame no cached keyframe tracks: make the frame before it (tracked, not a keyframe) a keyframe and track
+    # against that, before relocalization and loss (after fast motion the keyframe may be out of reach or blurred)
+    rescue_from_previous: bool = True
     blank_std: float = 3.0  # grey-level standard deviation below this: blank frame, skipped
     blur_ratio: float = 0.1  # Laplacian variance below this fraction of the running median: blurred, skipped
     use_depth: bool = True  # use the source's depth when it has some (metric scale)

@@ -60,7 +60,7 @@ from dm_vo.types import Frame
 
 STATS = ("frames", "tracked", "skipped", "lost_frames", "tracking_losses", "segments", "reconnections",
          "loop_closures", "rotation_only", "relocalizations", "keyframe_reuses", "invalid_depth_frames",
-         "keyframes_without_depth", "local_ba_runs", "rolling_shutter_frames", "rolling_shutter_ms")
+         "keyframes_without_depth", "local_ba_runs", "rolling_shutter_frames", "rolling_shutter_ms", "rescued")
 
 
 class Frontend:
@@ -120,6 +120,8 @@ class Frontend:
         self._lost = 0
         self._last_pose = np.eye(4)
         self._kf_baselines: list[float] = []
+        self._previous: tuple | None = None  # (frame, feats, keyframe, Relative) of the last plain tracked frame
+        self._late_keyframes: list[KeyframeEvent] = []  # keyframes made from an earlier frame while processing this
 
     @property
     def mono(self) -> bool | None:
@@ -145,6 +147,9 @@ class Frontend:
         self.stats["frames"] += 1
         t0 = dict(self.timings)
         res = self._process(self.gate.usable_depth(self.motion.prepare(frame)))
+        if self._late_keyframes:
+            res.keyframes = [*self._late_keyframes, *res.keyframes]
+            self._late_keyframes = []
         if not self._mode_fixed and self.keyframes.next_id > 0:
             self._mode_fixed = True
             if self.mono and self.stats["invalid_depth_frames"]:
@@ -190,6 +195,11 @@ class Frontend:
         refine = None if self.cfg.refine_tracking else False
         strict = self._gap and self.cfg.relocalize and self.cfg.reloc_verify_after_gap
         kf, rel, tried = self.recent.track(frame, feats, refine, strict)
+        previous, self._previous = self._previous, None
+        if rel is None and previous is not None and self.cfg.rescue_from_previous:
+            rescued = self._rescue(frame, feats, previous, refine, strict)
+            if rescued is not None:
+                return rescued
         if rel is None:
             found = self.reloc.relocalize(frame, feats, tried)
             if found is not None:
@@ -223,7 +233,35 @@ class Frontend:
         if self.ba_hook is not None:
             rel = self.ba_hook.track(kf, frame, rel, self.relpose.pnp_cfg)  # against the window's landmarks
         self.stats["tracked"] += 1
+        self._previous = (frame, feats, kf, rel)
         return self._tracked(frame, kf, rel, reason)
+
+    def _rescue(self, frame: Frame, feats: Any, previous: tuple, refine: bool | None,
+                strict: bool) -> FrameResult | None:
+        """``frame`` tracked by no cached keyframe: the frame just before it (tracked against ``ref``) becomes a
+        keyframe, and ``frame`` is tracked against that. None when it cannot be made a keyframe (monocular: too
+        little structure) or ``frame`` does not track against it either (the keyframe stays)."""
+        prev, prev_feats, ref, prev_rel = previous
+        if self._records.last_index() != prev.index or ref.id not in self.keyframes.cache:
+            return None
+        self._records.drop_last()  # its tracked row gives way to the keyframe's
+        event = self._add_keyframe(prev, prev_feats, ref, prev_rel)
+        if event is None:
+            self._records.append(prev.index, prev.timestamp, ref.id, prev_rel.T_kc, prev.gt_pose)
+            return None
+        self._late_keyframes.append(event)  # reported with this frame's result
+        kf = self.keyframes.current
+        rel = self.relpose.relative(kf, frame, feats, refine)
+        if rel is None or (strict and not self.reloc.verified(rel)):
+            return None  # the new keyframe stays; relocalization and loss go on from it
+        self.stats["rescued"] += 1
+        self._lost = 0
+        rel = self.motion.retrack(frame, kf, self.graph.pose(kf.id), rel, self.relpose, refine, self.timings)
+        if self.ba_hook is not None:
+            rel = self.ba_hook.track(kf, frame, rel, self.relpose.pnp_cfg)
+        self.stats["tracked"] += 1
+        self._previous = (frame, feats, kf, rel)
+        return self._tracked(frame, kf, rel, f"the frame before became keyframe {kf.id}")
 
     def _tracked(self, frame: Frame, kf: Keyframe, rel: Relative, reason: str = "") -> FrameResult:
         """``frame`` tracked against ``kf``: recorded, and its pose kept for the next frame's motion."""
