@@ -433,7 +433,7 @@ def _summary(report: FrontendReport, n: int, elapsed: float, io: Timings, matche
         "relocalizations": s["relocalizations"],
         "loop_closures": s["loop_closures"],
         "keyframe_reuses": s["keyframe_reuses"],
-        "rescued_frames": s["rescued"],  # tracked against the frame before, made a keyframe (frontend.rescue_from_previous)
+        "rescued_frames": s["rescued"],  # tracked against the frame before, made a keyframe (rescue_from_previous)
         "rotation_only_frames": s["rotation_only"],
         "invalid_depth_frames": s["invalid_depth_frames"],  # depth not usable (NaN/inf/0/out of range): no depth
         "keyframes_without_depth": s["keyframes_without_depth"],  # RGB-D run: keyframes with triangulated points
