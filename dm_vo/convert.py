@@ -74,7 +74,9 @@ def writable_frames(frames: Iterable[Frame], report: ConvertReport, *, depth: bo
         image, d = f.image, (depth_at_colour_size(f.depth, cam) if depth else None)
         report.depth_resized |= depth and f.depth.shape[:2] != d.shape[:2]
         if cam.dist is not None and any(abs(float(k)) > 0 for k in cam.dist):
-            u = undistorters.get(cam) or undistorters.setdefault(cam, Undistorter(cam))
+            if cam not in undistorters:
+                undistorters[cam] = Undistorter(cam)
+            u = undistorters[cam]
             image, d, cam = u.image(image), (u.depth(d) if d is not None else None), u.pinhole
             report.undistorted = True
         elif cam.dist is not None:

@@ -230,6 +230,11 @@ class Frontend:
                 self.stats["tracked"] += 1
                 return FrameResult(frame.index, frame.timestamp, "keyframe", event.pose, event.kf_id, rel.matches,
                                    rel.inliers, keyframes=[event])
+        return self._tracked_plain(frame, feats, kf, rel, reason)
+
+    def _tracked_plain(self, frame: Frame, feats: Any, kf: Keyframe, rel: Relative, reason: str) -> FrameResult:
+        """``frame`` tracked against ``kf`` and not made a keyframe: refined against the window's landmarks,
+        recorded, and kept as the frame a next untracked frame can be rescued from."""
         if self.ba_hook is not None:
             rel = self.ba_hook.track(kf, frame, rel, self.relpose.pnp_cfg)  # against the window's landmarks
         self.stats["tracked"] += 1
@@ -251,17 +256,13 @@ class Frontend:
             return None
         self._late_keyframes.append(event)  # reported with this frame's result
         kf = self.keyframes.current
-        rel = self.relpose.relative(kf, frame, feats, refine)
-        if rel is None or (strict and not self.reloc.verified(rel)):
+        rel = self.recent.track_against(kf, frame, feats, refine, strict)
+        if rel is None:
             return None  # the new keyframe stays; relocalization and loss go on from it
         self.stats["rescued"] += 1
         self._lost = 0
         rel = self.motion.retrack(frame, kf, self.graph.pose(kf.id), rel, self.relpose, refine, self.timings)
-        if self.ba_hook is not None:
-            rel = self.ba_hook.track(kf, frame, rel, self.relpose.pnp_cfg)
-        self.stats["tracked"] += 1
-        self._previous = (frame, feats, kf, rel)
-        return self._tracked(frame, kf, rel, f"the frame before became keyframe {kf.id}")
+        return self._tracked_plain(frame, feats, kf, rel, f"the frame before became keyframe {kf.id}")
 
     def _tracked(self, frame: Frame, kf: Keyframe, rel: Relative, reason: str = "") -> FrameResult:
         """``frame`` tracked against ``kf``: recorded, and its pose kept for the next frame's motion."""

@@ -29,7 +29,7 @@ class RecentTracker:
         mem = self.memory
         kf = mem.current
         tried = {kf.id}
-        rel = self._try(kf, frame, feats, refine, strict)
+        rel = self.track_against(kf, frame, feats, refine, strict)
         if rel is not None:
             return kf, rel, tried
         for kid in reversed(mem.order[:-1]):
@@ -37,11 +37,13 @@ class RecentTracker:
             if cand is None or not self.segments.connected(cand.segment, self.segments.current):
                 continue
             tried.add(cand.id)
-            rel = self._try(cand, frame, feats, refine, strict)
+            rel = self.track_against(cand, frame, feats, refine, strict)
             if rel is not None:
                 return cand, rel, tried
         return kf, None, tried
 
-    def _try(self, kf: Keyframe, frame: Frame, feats: Any, refine: bool | None, strict: bool) -> Relative | None:
+    def track_against(self, kf: Keyframe, frame: Frame, feats: Any, refine: bool | None,
+                      strict: bool) -> Relative | None:
+        """``frame``'s pose relative to ``kf`` (None: it does not track; with ``strict``, or not verified)."""
         rel = self.relpose.relative(kf, frame, feats, refine)
         return rel if not strict or self.reloc.verified(rel) else None
