@@ -6,8 +6,9 @@ The main use is training data: a real RGB-D recording with poses becomes ScanNet
 ``dm-vo train`` samples with labels from depth and pose (``data.rgbd_roots``), as LoFTR is trained on ScanNet.
 
 None of the output layouts stores lens distortion, so distorted frames are undistorted onto the same pinhole K
-(colour bilinear, depth nearest so it stays registered); depth at another resolution than colour is resized
-(nearest) to the colour size, because the writers give depth the colour camera.
+(colour bilinear, depth nearest so it stays registered); depth taken at another resolution or with its own
+camera (``Frame.meta["depth_intrinsics"]``, e.g. ScanNet's depth K) is resampled (nearest, at pixel centres) onto
+the colour camera's pixel grid, because the writers give depth the colour camera.
 """
 
 from __future__ import annotations
@@ -55,11 +56,27 @@ class Undistorter:
         return cv2.remap(depth, *self._maps, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
 
-def depth_at_colour_size(depth: np.ndarray, camera: Intrinsics) -> np.ndarray:
-    """Registered depth resized (nearest) to the colour image's size; unchanged if it is that size already."""
-    if depth.shape[:2] == (camera.height, camera.width):
+def depth_at_colour_size(depth: np.ndarray, camera: Intrinsics, depth_camera: Intrinsics | None = None) -> np.ndarray:
+    """Registered depth resampled (nearest) onto ``camera``'s pixel grid at the colour size.
+
+    ``depth_camera`` is the depth map's own pinhole K (same optical centre and orientation as the colour camera, as
+    ScanNet's); without it the depth is taken to be the colour camera scaled to the depth size. Each colour pixel
+    centre is carried to the depth image through the two K (pixel-centre convention, as ``Intrinsics.scaled``),
+    so an upsampled depth stays registered to the sub-pixel. Unchanged when both grids are the same.
+    """
+    h, w = depth.shape[:2]
+    if depth_camera is None:
+        depth_camera = camera
+    Kd = depth_camera if (depth_camera.width, depth_camera.height) == (w, h) else depth_camera.scaled(w, h)
+    if (w, h) == (camera.width, camera.height) and np.allclose(
+            [Kd.fx, Kd.fy, Kd.cx, Kd.cy], [camera.fx, camera.fy, camera.cx, camera.cy], atol=1e-6):
         return depth
-    return cv2.resize(depth, (camera.width, camera.height), interpolation=cv2.INTER_NEAREST)
+    u = (np.arange(camera.width, dtype=np.float64) - camera.cx) / camera.fx * Kd.fx + Kd.cx
+    v = (np.arange(camera.height, dtype=np.float64) - camera.cy) / camera.fy * Kd.fy + Kd.cy
+    map_x = np.broadcast_to(np.rint(u).astype(np.float32), (camera.height, camera.width))
+    map_y = np.broadcast_to(np.rint(v).astype(np.float32)[:, None], (camera.height, camera.width))
+    return cv2.remap(depth, np.ascontiguousarray(map_x), np.ascontiguousarray(map_y), cv2.INTER_NEAREST,
+                     borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
 
 def writable_frames(frames: Iterable[Frame], report: ConvertReport, *, depth: bool = True) -> Iterator[Frame]:
@@ -71,8 +88,10 @@ def writable_frames(frames: Iterable[Frame], report: ConvertReport, *, depth: bo
             report.without_depth += 1
             continue
         cam = f.intrinsics
-        image, d = f.image, (depth_at_colour_size(f.depth, cam) if depth else None)
-        report.depth_resized |= depth and f.depth.shape[:2] != d.shape[:2]
+        depth_cam = f.meta.get("depth_intrinsics")
+        depth_cam = depth_cam if isinstance(depth_cam, Intrinsics) else None
+        image, d = f.image, (depth_at_colour_size(f.depth, cam, depth_cam) if depth else None)
+        report.depth_resized |= depth and d is not f.depth
         if cam.dist is not None and any(abs(float(k)) > 0 for k in cam.dist):
             if cam not in undistorters:
                 undistorters[cam] = Undistorter(cam)

@@ -112,17 +112,44 @@ def other_thread():
     t.join()
 
 
-@pytest.mark.parametrize("directory", [False, True])
-def test_interrupt_while_the_temporary_is_made_leaves_nothing(tmp_path, monkeypatch, directory, other_thread):
+@pytest.fixture
+def interrupt():
+    """``interrupt()`` sends this process SIGINT and returns once the signal has been received (the C-level
+    handler has written to the wakeup fd), whichever thread the kernel gave it to; Python then runs the handler
+    in the main thread at its next check. Without the wait a loaded machine may deliver it only later.
+    SIGINT gets Python's default handler for the test: a shell starts background jobs with SIGINT ignored, and
+    then the held interrupt is rightly dropped."""
+    import select
     import signal
+    import socket
 
+    r, w = socket.socketpair()
+    w.setblocking(False)
+    old = signal.set_wakeup_fd(w.fileno())
+    old_handler = signal.signal(signal.SIGINT, signal.default_int_handler)
+
+    def send() -> None:
+        os.kill(os.getpid(), signal.SIGINT)
+        assert select.select([r], [], [], 10.0)[0], "SIGINT was not received within 10 s"
+        r.recv(64)
+
+    yield send
+    signal.signal(signal.SIGINT, old_handler)
+    signal.set_wakeup_fd(old)
+    r.close()
+    w.close()
+
+
+@pytest.mark.parametrize("directory", [False, True])
+def test_interrupt_while_the_temporary_is_made_leaves_nothing(tmp_path, monkeypatch, directory, other_thread,
+                                                               interrupt):
     import dm_vo.atomic as atomic
 
     real = atomic.make_temp
 
     def make_then_interrupted(path, directory=False):
         t = real(path, directory=directory)
-        os.kill(os.getpid(), signal.SIGINT)  # lands right after creation, before the caller holds the name
+        interrupt()  # lands right after creation, before the caller holds the name
         return t
 
     monkeypatch.setattr(atomic, "make_temp", make_then_interrupted)
@@ -132,9 +159,8 @@ def test_interrupt_while_the_temporary_is_made_leaves_nothing(tmp_path, monkeypa
     assert list(tmp_path.iterdir()) == []
 
 
-def test_interrupt_between_the_fallback_renames_keeps_a_complete_result(tmp_path, monkeypatch, other_thread):
-    import signal
-
+def test_interrupt_between_the_fallback_renames_keeps_a_complete_result(tmp_path, monkeypatch, other_thread,
+                                                                       interrupt):
     import dm_vo.atomic as atomic
 
     out = tmp_path / "res"
@@ -147,7 +173,7 @@ def test_interrupt_between_the_fallback_renames_keeps_a_complete_result(tmp_path
         real_replace(a, b)
         calls.append(b)
         if len(calls) == 1:  # the old result has moved aside, the new one is not in place yet
-            os.kill(os.getpid(), signal.SIGINT)
+            interrupt()
 
     monkeypatch.setattr(os, "replace", replace_then_interrupted)
     with pytest.raises(KeyboardInterrupt):

@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 
 from apps.cli import main
-from dm_vo.convert import ConvertReport, writable_frames
+from dm_vo.convert import ConvertReport, depth_at_colour_size, writable_frames
 from dm_vo.synth import generate_sequence
 from dm_vo.synth.writers import write_sequence
+from dm_vo.types import Intrinsics
 
 DIST = (-0.25, 0.08, 0.001, -0.001, 0.0)  # barrel, as a wide lens
 
@@ -116,3 +117,60 @@ def test_a_converted_result_is_replaced_by_the_next_conversion(tmp_path, distort
     assert main(["convert", str(distorted_tum), str(out), "--quiet"]) == 0
     assert main(["convert", str(distorted_tum), str(out), "--max-frames", "3", "--quiet"]) == 0
     assert len(list((out / "color").iterdir())) == 3
+
+
+def _plane_depth(K: Intrinsics) -> np.ndarray:
+    """Depth of a tilted plane (1/z linear in normalised coordinates) seen by camera K, at K's pixel centres."""
+    u, v = np.meshgrid(np.arange(K.width), np.arange(K.height))
+    x, y = (u - K.cx) / K.fx, (v - K.cy) / K.fy
+    return (1.0 / (0.4 + 0.25 * x - 0.15 * y)).astype(np.float32)
+
+
+def test_depth_with_its_own_camera_lands_on_the_colour_grid():
+    colour = Intrinsics(1169.6, 1167.1, 647.8, 483.8, 1296, 968)  # a ScanNet colour camera
+    depth_cam = Intrinsics(577.6, 578.7, 318.9, 242.7, 640, 480)  # and its depth camera: not the colour K scaled
+    truth = _plane_depth(colour)
+    got = depth_at_colour_size(_plane_depth(depth_cam), colour, depth_cam)
+    assumed = depth_at_colour_size(_plane_depth(depth_cam), colour)  # as if the depth were the colour K scaled
+    err, err_assumed = (np.median(np.abs(d - truth) / truth) for d in (got, assumed))
+    assert got.shape == truth.shape and (got > 0).mean() > 0.97
+    assert err < 1e-3 < err_assumed, (err, err_assumed)  # within a depth pixel; the scaled colour K is ~2 px off
+
+
+def test_upsampled_depth_takes_the_nearest_pixel_centre():
+    colour = Intrinsics(1169.6, 1167.1, 647.8, 483.8, 1296, 968)
+    small = colour.scaled(640, 480)  # the depth camera is the colour camera at the depth's size
+    index = np.arange(640 * 480, dtype=np.float32).reshape(480, 640)
+    got = depth_at_colour_size(index, colour).astype(np.int64)
+    ui, vi = got % 640, got // 640
+    u, v = np.arange(1296), np.arange(968)
+    # the depth pixel taken is the one whose centre is nearest to the colour pixel's centre (pixel-centre
+    # convention, as Intrinsics.scaled), not floor(u * 640 / 1296) as a plain nearest resize picks
+    assert np.abs((u + 0.5) * 640 / 1296 - 0.5 - ui[0]).max() <= 0.5 + 1e-9
+    assert np.abs((v + 0.5) * 480 / 968 - 0.5 - vi[:, 0]).max() <= 0.5 + 1e-9
+    floor_pick = np.floor(u * 640 / 1296)
+    assert (np.abs((u + 0.5) * 640 / 1296 - 0.5 - floor_pick) > 0.5).any()  # the test can tell the two apart
+    truth = _plane_depth(colour)
+    assert depth_at_colour_size(truth, colour) is truth
+
+
+def test_a_7scenes_sequence_converts_with_depth_on_the_colour_camera(tmp_path):
+    seq = tmp_path / "redkitchen" / "seq-01"
+    seq.mkdir(parents=True)
+    rng = np.random.default_rng(0)
+    poses = []
+    for n in range(4):
+        cv2.imwrite(str(seq / f"frame-{n:06d}.color.png"), rng.integers(0, 255, (480, 640, 3), dtype=np.uint8))
+        cv2.imwrite(str(seq / f"frame-{n:06d}.depth.png"), np.full((480, 640), 1500 + 100 * n, np.uint16))
+        T = np.eye(4)
+        T[:3, 3] = [0.1 * n, 0.0, 0.0]
+        np.savetxt(seq / f"frame-{n:06d}.pose.txt", T)
+        poses.append(T)
+    out = tmp_path / "scenes" / "rk"
+    assert main(["convert", str(seq), str(out), "--every", "2", "--quiet"]) == 0
+    np.testing.assert_allclose(np.loadtxt(out / "intrinsic" / "intrinsic_color.txt")[:3, :3],
+                               [[525, 0, 320], [0, 525, 240], [0, 0, 1]])
+    for k, n in enumerate((0, 2)):
+        d = cv2.imread(str(out / "depth" / f"{k}.png"), cv2.IMREAD_UNCHANGED)
+        assert d[240, 320] == 1500 + 100 * n and d[240, 5] == 0  # the depth camera's narrower view: no depth
+        np.testing.assert_allclose(np.loadtxt(out / "pose" / f"{k}.txt"), poses[n], atol=1e-9)

@@ -66,3 +66,32 @@ def test_bad_layouts_are_one_line_errors(scene, tmp_path):
     (scene / "seq-01" / "frame-000000.pose.txt").write_text("1 0 0\n")
     with pytest.raises(DmVoError, match="not a finite 4x4 matrix|unreadable 7-Scenes pose"):
         list(SevenScenesSource(scene / "seq-01"))
+
+
+def test_open_source_reads_one_sequence_with_the_frame_range(scene):
+    from dm_vo.sources import detect_format, open_source
+
+    for n in range(2, 6):
+        _write_frame(scene / "seq-01", n, np.eye(4), np.full((480, 640), 1000, np.uint16))
+    assert detect_format(scene / "seq-01") == "7scenes"
+    src = open_source(scene / "seq-01", start=1, step=2, max_frames=2)
+    frames = list(src)
+    assert len(src) == 2 and [f.name for f in frames] == ["seq-01/frame-000001.color.png", "seq-01/frame-000003.color.png"]
+    assert [f.index for f in frames] == [0, 1] and all(f.depth is not None and f.gt_pose is not None for f in frames)
+    assert all(f.depth is None for f in open_source(scene / "seq-01", use_depth=False))
+    K = next(iter(open_source(scene / "seq-01", intrinsics="530,531,321,241"))).intrinsics
+    assert (K.fx, K.fy, K.cx, K.cy) == (530, 531, 321, 241)
+    with pytest.raises(DmVoError, match="2 sequences .*give one sequence folder"):
+        open_source(scene)
+    with pytest.raises(DmVoError, match="no frame left"):
+        open_source(scene / "seq-01", start=50)
+
+
+def test_unreadable_images_stop_or_are_skipped(scene):
+    from dm_vo.sources import open_source
+
+    (scene / "seq-01" / "frame-000000.color.png").write_bytes(b"not a png")
+    with pytest.raises(DmVoError, match="unreadable image"):
+        list(open_source(scene / "seq-01"))
+    frames = list(open_source(scene / "seq-01", on_bad_frame="skip"))
+    assert [f.name for f in frames] == ["seq-01/frame-000001.color.png"] and frames[0].index == 0

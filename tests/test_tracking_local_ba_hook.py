@@ -72,7 +72,7 @@ def _mono_run(rescale: bool) -> tuple[np.ndarray, list[tuple[int, dict[int, floa
         mp.setattr(LocalBAHook, "refine", spy)
         drive(fe, frames)
     assert fe.mono and fe.stats["local_ba_runs"] > 0
-    return fe._records.rows(), reported, fe._kf_links
+    return fe._records.rows(), reported, fe.adder.links
 
 
 def test_frames_tracked_against_a_refined_keyframe_take_its_depth_ratio():

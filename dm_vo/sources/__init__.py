@@ -1,9 +1,10 @@
 """Frame sources: one interface (``FrameSource`` streaming ``Frame``) over MCAP logs, ROS 1 bags, image folders,
-ScanNet exports and TUM RGB-D sequences. ``open_source`` picks the format from the path.
+ScanNet exports, TUM RGB-D and 7-Scenes sequences. ``open_source`` picks the format from the path.
 
 Detection order: a file is an MCAP or a ROS 1 bag by its magic bytes (any extension); a directory is a
 rosbag2 / MCAP directory if it holds exactly one ``*.mcap``, ScanNet if it has ``color/`` beside ``pose/`` or
-``intrinsic/``, TUM RGB-D if it has ``rgb.txt``, and otherwise an image folder.
+``intrinsic/``, TUM RGB-D if it has ``rgb.txt``, 7-Scenes if it holds ``frame-*.color.*`` files (a sequence) or
+``seq-*`` folders of them (a scene: one sequence is run at a time), and otherwise an image folder.
 """
 
 from __future__ import annotations
@@ -21,9 +22,10 @@ __all__ = ["FrameSource", "SourceConfig", "open_source", "detect_format"]
 
 
 def detect_format(path: str | Path) -> str:
-    """"mcap", "bag", "scannet", "tum" or "folder" for ``path``; DmVoError if it is none of them."""
+    """"mcap", "bag", "scannet", "tum", "7scenes" or "folder" for ``path``; DmVoError if it is none of them."""
     from dm_vo.sources.mcap_source import MCAP_MAGIC
     from dm_vo.sources.scannet import is_scannet_dir
+    from dm_vo.sources.sevenscenes import is_sevenscenes
     from dm_vo.sources.tum import is_tum_dir
 
     p = Path(os.path.expanduser(path))  # Path.expanduser raises for '~nosuchuser'
@@ -53,6 +55,8 @@ def detect_format(path: str | Path) -> str:
         return "scannet"
     if is_tum_dir(p):
         return "tum"
+    if is_sevenscenes(p):
+        return "7scenes"
     return "folder"
 
 
@@ -91,6 +95,14 @@ def open_source(
         from dm_vo.sources.tum import TumRgbdSource
 
         return TumRgbdSource(p, cfg)
+    if kind == "7scenes":
+        from dm_vo.sources.sevenscenes import SevenScenesSource
+
+        seqs = sorted(s.name for s in p.glob("seq-*") if s.is_dir())
+        if len(seqs) > 1 and not any(p.glob("frame-*.color.*")):
+            raise DmVoError(f"{p}: a 7-Scenes scene with {len(seqs)} sequences ({', '.join(seqs[:3])}, ...); give one "
+                            f"sequence folder, e.g. {p / seqs[0]}")
+        return SevenScenesSource(p, cfg=cfg)
     from dm_vo.sources.folder import ImageFolderSource
 
     return ImageFolderSource(p, cfg)

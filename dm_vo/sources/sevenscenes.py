@@ -1,7 +1,8 @@
 """Reader for the Microsoft 7-Scenes layout (``seq-XX/frame-NNNNNN.{color.png|color.jpg,depth.png,pose.txt}``).
 
-``dm_vo.sources.open_source`` does not detect this layout; ``dm-vo map`` and the relocalization benchmark open it
-with ``SevenScenesSource``. 7-Scenes depth comes from the Kinect depth camera and is NOT registered to the colour
+``dm_vo.sources.open_source`` opens a sequence folder (``dm-vo run`` / ``dm-vo convert seq-01``); ``dm-vo map`` and
+the relocalization benchmark open scene folders with several sequences (``SevenScenesSource(path, sequences)``).
+7-Scenes depth comes from the Kinect depth camera and is NOT registered to the colour
 camera: colour has focal 525 px, depth 585 px, both centred at (320, 240) for 640x480. We register depth to colour
 by this pure rescaling about the image centre (the ~2.5 cm baseline between the two sensors is unknown and
 ignored), so a colour pixel u' reads depth at u = 320 + (u' - 320) * 585 / 525. 65535 marks invalid depth.
@@ -9,6 +10,7 @@ ignored), so a colour pixel u' reads depth at u = 320 + (u' - 320) * 585 / 525. 
 
 from __future__ import annotations
 
+import logging
 import re
 from pathlib import Path
 from typing import Iterator
@@ -19,8 +21,11 @@ import numpy as np
 from dm_vo.errors import DmVoError
 from dm_vo.geometry.transforms import orthonormalize
 from dm_vo.sources.base import FrameSource
+from dm_vo.sources.config import FrameSelector, SourceConfig
+from dm_vo.sources.intrinsics import resolve_intrinsics_arg
 from dm_vo.types import Frame, Intrinsics
 
+log = logging.getLogger("dm_vo.sources")
 COLOR_FOCAL = 525.0
 DEPTH_FOCAL = 585.0
 _FRAME_RE = re.compile(r"frame-(\d+)\.color\.(png|jpg)$")
@@ -66,10 +71,13 @@ class SevenScenesSource(FrameSource):
     """Frames of one or more 7-Scenes sequences, with registered depth and ground-truth camera-to-world poses.
 
     ``path``: a ``seq-XX`` folder, or a scene folder (then ``sequences`` picks some, e.g. ``[2, 3]``; default all).
+    ``cfg``: ``start`` / ``step`` / ``max_frames`` pick frames (over the sequences in order), ``use_depth``,
+    ``intrinsics`` (replaces the nominal colour camera), ``on_bad_frame``.
     """
 
-    def __init__(self, path: str | Path, sequences: list[int] | None = None, every: int = 1):
+    def __init__(self, path: str | Path, sequences: list[int] | None = None, cfg: SourceConfig | None = None):
         self.path = str(path)
+        self.cfg = cfg = cfg or SourceConfig()
         p = Path(path)
         if not is_sevenscenes(p):
             raise DmVoError(f"{p}: not a 7-Scenes folder (no frame-*.color.png or seq-* folders); check the path")
@@ -82,11 +90,23 @@ class SevenScenesSource(FrameSource):
                 seq_dirs = [s for s in seq_dirs if int(s.name.split("-")[1]) in wanted]
                 if not seq_dirs:
                     raise DmVoError(f"{p}: none of the sequences {sorted(wanted)} exists; check --sequences")
-        self._files: list[tuple[Path, Path]] = []
+        files: list[tuple[Path, Path]] = []
         for sd in seq_dirs:
             colours = sorted((f for f in sd.iterdir() if _FRAME_RE.search(f.name)), key=lambda f: f.name)
-            self._files += [(sd, f) for f in colours[:: max(1, every)]]
-        self.intrinsics = Intrinsics(COLOR_FOCAL, COLOR_FOCAL, 320.0, 240.0, 640, 480)
+            files += [(sd, f) for f in colours]
+        sel = FrameSelector(cfg)
+        self._files = []
+        for i, entry in enumerate(files):
+            if sel.done:
+                break
+            if sel.keep(i):
+                sel.accept()
+                self._files.append(entry)
+        if not self._files:
+            raise DmVoError(f"{p}: no frame left after start={cfg.start}, step={cfg.step}; check the frame range")
+        given = resolve_intrinsics_arg(cfg.intrinsics)
+        self.intrinsics = (given.for_image(640, 480, "--intrinsics") if given is not None
+                           else Intrinsics(COLOR_FOCAL, COLOR_FOCAL, 320.0, 240.0, 640, 480))
 
     def length_hint(self) -> int | None:
         return len(self._files)
@@ -96,24 +116,28 @@ class SevenScenesSource(FrameSource):
 
     @property
     def has_depth(self) -> bool:
-        return True
+        return self.cfg.use_depth
 
     @property
     def has_ground_truth(self) -> bool:
         return True
 
     def __iter__(self) -> Iterator[Frame]:
-        for i, (sd, f) in enumerate(self._files):
+        n = 0
+        for sd, f in self._files:
             stem = f.name.split(".color.")[0]
             image = cv2.imread(str(f), cv2.IMREAD_COLOR)
             if image is None:
-                raise DmVoError(f"{f}: unreadable image; check the file")
+                if self.cfg.on_bad_frame == "error":
+                    raise DmVoError(f"{f}: unreadable image; check the file, or set on_bad_frame=skip to drop it")
+                log.warning("%s: unreadable image; skipped", f)
+                continue
             K = self.intrinsics
             if (image.shape[1], image.shape[0]) != (K.width, K.height):
                 K = K.scaled(image.shape[1], image.shape[0])
             depth = None
             dpath = sd / f"{stem}.depth.png"
-            if dpath.is_file():
+            if self.cfg.use_depth and dpath.is_file():
                 raw = cv2.imread(str(dpath), cv2.IMREAD_UNCHANGED)
                 if raw is not None and raw.ndim == 2:
                     depth = register_depth(raw, (image.shape[1], image.shape[0]))
@@ -121,6 +145,7 @@ class SevenScenesSource(FrameSource):
             pose = orthonormalize(_read_pose(ppath)) if ppath.is_file() else None
             frame_no = int(_FRAME_RE.search(f.name).group(1))
             yield Frame(
-                index=i, timestamp=frame_no / 30.0, image=image, intrinsics=K, depth=depth, gt_pose=pose,
+                index=n, timestamp=frame_no / 30.0, image=image, intrinsics=K, depth=depth, gt_pose=pose,
                 name=f"{sd.name}/{f.name}", meta={"sequence": sd.name},
             )
+            n += 1

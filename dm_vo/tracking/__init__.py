@@ -9,4 +9,6 @@
 - ``relocalization``: retrieval + verification;  ``reuse``: revisited keyframes
 - ``graph_builder``: factors of the pose graph, loop detector;  ``local_ba_hook``: local bundle adjustment
 - ``mono_init``: monocular two-view initialisation;  ``structure``: triangulated points of keyframes without depth
+- ``keyframe_adder``: a tracked frame made a keyframe (structure, graph, BA);  ``segment_start``: a segment's first
+  keyframe(s), from depth or the monocular initialisation
 """

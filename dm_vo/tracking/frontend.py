@@ -5,11 +5,12 @@ Every frame passes the gate (``gate``: blank / blurred frames are skipped, unusa
 against the current keyframe (``relative_pose``: essential matrix, then PnP against the keyframe's dense depth,
 metric, or its sparse triangulated points, map scale; monocular runs start with ``mono_init``), falling back to the
 recent keyframes. A tracked frame that the keyframe policy (``keyframe_policy``) lets go first tries to reuse an
-old keyframe at its place (``reuse``), else becomes a keyframe: linked to its reference, a few recent keyframes
-and, through retrieval, other segments in a GTSAM pose graph (``graph_builder``, with the optional
+old keyframe at its place (``reuse``), else becomes a keyframe (``keyframe_adder``): linked to its reference, a few
+recent keyframes and, through retrieval, other segments in a GTSAM pose graph (``graph_builder``, with the optional
 ``loop_detector`` and local bundle adjustment, ``local_ba_hook``). A frame no recent keyframe tracks is
 relocalized against every earlier keyframe (``relocalization``); only after ``max_lost_frames`` frames that
-neither track nor relocalize does a new segment start (``segments``), weakly linked to the last keyframe.
+neither track nor relocalize does a new segment start (``segments``, ``segment_start``), weakly linked to the last
+keyframe.
 
 Memory (``keyframes``): per keyframe the frontend keeps only its global descriptor, pose (in the graph) and a few
 scalars; old keyframes come back from the ``KeyframeStore`` (``keyframe_store``: the map.db being written in
@@ -32,7 +33,6 @@ import numpy as np
 
 from dm_vo.frame_records import FrameRecords
 from dm_vo.geometry.pnp import PnPConfig
-from dm_vo.geometry.scale import SparseDepth
 from dm_vo.geometry.two_view import TwoViewConfig
 from dm_vo.graph import GraphConfig, PoseGraph
 from dm_vo.local_ba import LocalBA, LocalBAConfig
@@ -45,16 +45,17 @@ from dm_vo.tracking.keyframe_policy import needs_keyframe
 from dm_vo.tracking.keyframe_store import KeyframeStore, MemoryKeyframeStore
 from dm_vo.tracking.keyframes import Keyframe, KeyframeMemory
 from dm_vo.tracking.local_ba_hook import LocalBAHook
-from dm_vo.tracking.mono_init import MonoInitializer, MonoInitReady
+from dm_vo.tracking.keyframe_adder import KeyframeAdder
+from dm_vo.tracking.mono_init import MonoInitializer
 from dm_vo.tracking.motion import MotionModel
 from dm_vo.tracking.recent import RecentTracker
 from dm_vo.tracking.relative_pose import Relative, RelativePose
 from dm_vo.tracking.relocalization import Relocalizer
 from dm_vo.tracking.results import FrameObserver, FrameResult, FrontendReport, KeyframeEvent, VOTrajectory
 from dm_vo.tracking.reuse import KeyframeReuse
+from dm_vo.tracking.segment_start import SegmentStart
 from dm_vo.tracking.segments import Segments
 from dm_vo.tracking.smoothing import SmoothingConfig, smooth_trajectory
-from dm_vo.tracking.structure import sparse_structure
 from dm_vo.tracking.timing import Timings
 from dm_vo.types import Frame
 
@@ -113,13 +114,15 @@ class Frontend:
         self.mono_init = MonoInitializer(matcher, cfg, self.tv_cfg, self.timings)
         self.motion = MotionModel(cfg.rolling_shutter_ms, self.stats)  # camera velocity for rolling-shutter cameras
         self._records = FrameRecords()  # per tracked frame: index, time, keyframe, T_kc, ground truth
-        self._kf_links: dict[int, tuple[int, np.ndarray]] = {}  # keyframe -> (its reference, pose in it as tracked)
+        self.adder = KeyframeAdder(cfg, self.tv_cfg, self.graph, self.keyframes, self.segments, self.builder,
+                                   self.ba_hook, self._records, self.stats, self.timings)
+        self.start = SegmentStart(self.graph, self.keyframes, self.segments, self.builder, self.relpose,
+                                  self.mono_init, self._records, self.stats, self._add_keyframe, self.adder.baselines)
         self._mono: bool | None = None
         self._mode_fixed = False  # mono / RGB-D is decided by the first keyframe
         self._gap = False  # the previous frame was skipped or lost: the camera may have moved anywhere
         self._lost = 0
         self._last_pose = np.eye(4)
-        self._kf_baselines: list[float] = []
         self._previous: tuple | None = None  # (frame, feats, keyframe, Relative) of the last plain tracked frame
         self._late_keyframes: list[KeyframeEvent] = []  # keyframes made from an earlier frame while processing this
 
@@ -276,63 +279,20 @@ class Frontend:
         with self.timings.timed("matcher"):
             return self.matcher.extract(image)
 
-    # ----- keyframes -----------------------------------------------------------------------------------
+    # ----- keyframes ---------------------------------------------------------------------------------
     def _add_keyframe(self, frame: Frame, feats: Any, ref: Keyframe, rel: Relative) -> KeyframeEvent | None:
-        mem = self.keyframes
-        new = mem.new(frame, feats, self.segments.current)
-        uv = zc = None
-        if new.depth is None:  # monocular, or a depth run's frame without usable depth (metric: rel is)
-            uv, zc = sparse_structure(ref, frame, rel, self.cfg, self.tv_cfg, mem.focal())
-            if len(zc) < self.cfg.min_structure_points:
-                mem.give_back_id()
-                return None  # not enough structure yet: keep tracking against the old keyframe
-            new.sparse = SparseDepth(uv, zc)
-            new.median_depth = float(np.median(zc))
-            if not self.mono:
-                self.stats["keyframes_without_depth"] += 1
-        with self.timings.timed("graph"):
-            self._kf_links[new.id] = (ref.id, np.array(rel.T_kc, np.float64))
-            self.graph.add_pose(new.id, self.graph.pose(ref.id) @ rel.T_kc)
-            self.builder.edge(ref.id, new.id, rel, ref.median_depth)
-        self._kf_baselines.append(float(np.linalg.norm(rel.T_kc[:3, 3])))
-        self.builder.register(new)
-        self.builder.link_recent(new, ref, self._gap)
-        mem.make_current(new)
-        self._records.append(frame.index, frame.timestamp, new.id, np.eye(4), frame.gt_pose)
-        self.builder.loops(new)
-        with self.timings.timed("graph"):
-            self.graph.update()
-        if self.ba_hook is not None:
-            for kf_id, ratio in self.ba_hook.refine(mem.cache.values()).items():
-                self._rescale(kf_id, ratio)
-            if uv is not None and new.sparse is not None:
-                uv, zc = new.sparse.uv, new.sparse.z  # the map gets the refined points
-        pose = self._last_pose = self.graph.pose(new.id)
-        return KeyframeEvent(new.id, frame, pose, uv, zc, new.descriptor, new.depth)
-
-    def _rescale(self, kf_id: int, ratio: float) -> None:
-        """Keyframe ``kf_id``'s structure was rescaled by ``ratio`` (monocular BA): the frames tracked against it,
-        and the keyframes placed from it as tracked, were measured in its old units."""
-        self._records.scale_translations(kf_id, ratio)
-        for ref_id, T in self._kf_links.values():
-            if ref_id == kf_id:
-                T[:3, 3] *= ratio
+        event = self.adder.add(frame, feats, ref, rel, mono=bool(self.mono), after_gap=self._gap)
+        if event is not None:
+            self._last_pose = event.pose
+        return event
 
     # ----- segments, relocalization, loss, initialisation --------------------------------------------
     def _start_segment(self, frame: Frame, feats: Any) -> FrameResult:
         """First keyframe of a segment (depth runs): anchored at the last known pose."""
-        if frame.depth is None:
-            self.stats["lost_frames"] += 1
-            why = frame.meta.get("depth_problem", "the frame has no depth")
-            return FrameResult(frame.index, frame.timestamp, "lost",
-                               reason=f"no usable depth to start a segment ({why})")
-        kf = self.keyframes.new(frame, feats, self.segments.current)
-        self.builder.begin(kf, self._last_pose)
-        self._records.append(frame.index, frame.timestamp, kf.id, np.eye(4), frame.gt_pose)
-        self.stats["tracked"] += 1
-        event = KeyframeEvent(kf.id, frame, self.graph.pose(kf.id), descriptor=kf.descriptor, depth=kf.depth)
-        self.motion.remember(frame, event.pose)
-        return FrameResult(frame.index, frame.timestamp, "keyframe", event.pose, kf.id, keyframes=[event])
+        res = self.start.from_depth(frame, feats, self._last_pose)
+        if res.status == "keyframe":
+            self.motion.remember(frame, res.pose)
+        return res
 
     def _resume(self, frame: Frame, feats: Any, kf: Keyframe, rel: Relative) -> FrameResult:
         """Tracking resumes after a relocalization against ``kf``: the frame becomes a keyframe with a between
@@ -369,36 +329,7 @@ class Frontend:
         return res
 
     def _mono_initialise(self, frame: Frame, feats: Any) -> FrameResult:
-        """Two-view initialisation (``mono_init``); once ready, the first keyframe with its triangulated points,
-        the buffered frames tracked against it (PnP), and the current frame as the second keyframe."""
-        ready = self.mono_init.step(frame, feats, self._kf_baselines)
-        if not isinstance(ready, MonoInitReady):
-            return ready
-        ref = ready.ref
-        kf0 = self.keyframes.new(ref, ready.ref_feats, self.segments.current)
-        kf0.sparse = SparseDepth(ready.points_uv, ready.points_depth)
-        kf0.median_depth = float(np.median(ready.points_depth))
-        self.builder.begin(kf0, self._last_pose)
-        self._records.append(ref.index, ref.timestamp, kf0.id, np.eye(4), ref.gt_pose)
-        events = [KeyframeEvent(kf0.id, ref, self.graph.pose(kf0.id), ready.points_uv.astype(np.float64),
-                                ready.points_depth, kf0.descriptor, kf0.depth)]
-        for pf, pm in ready.pending:  # buffered frames: PnP against the new structure
-            rel = self.relpose.from_matches(kf0, pf, pm)
-            if rel is not None:
-                self._records.append(pf.index, pf.timestamp, kf0.id, rel.T_kc, pf.gt_pose)
-                self.stats["tracked"] += 1
-        self.stats["tracked"] += 1
-        rel = ready.rel
-        kf0.first_inliers = rel.num_inliers
-        event = self._add_keyframe(frame, feats, kf0, rel)
-        self.stats["tracked"] += 1
-        if event is None:  # cannot happen with enough triangulated points, but stay consistent
-            self._records.append(frame.index, frame.timestamp, kf0.id, rel.T_kc, frame.gt_pose)
-            return FrameResult(frame.index, frame.timestamp, "tracked", self.graph.pose(kf0.id) @ rel.T_kc, kf0.id,
-                               rel.matches, rel.inliers, keyframes=events)
-        events.append(event)
-        return FrameResult(frame.index, frame.timestamp, "keyframe", event.pose, event.kf_id, rel.matches,
-                           rel.inliers, keyframes=events)
+        return self.start.monocular(frame, feats, self._last_pose)
 
     # ----- end of sequence -----------------------------------------------------------------------------
     def finish(self) -> FrontendReport:
@@ -407,7 +338,7 @@ class Frontend:
             kf_poses = self.graph.optimize()
         recs = self._records.rows()
         if self.cfg.spread_corrections == "all" or (self.cfg.spread_corrections == "monocular" and self.mono):
-            recs = spread_corrections(recs, kf_poses, self.keyframes.times, self._kf_links)
+            recs = spread_corrections(recs, kf_poses, self.keyframes.times, self.adder.links)
         traj = VOTrajectory.from_records(recs, kf_poses, self.keyframes.times)
         frame_kf = recs["kf_id"][np.argsort(recs["index"], kind="stable")]  # the trajectory's order
         with self.timings.timed("graph"):
