@@ -1,20 +1,16 @@
-# Two real RGB-D scenes at wide baselines (issue #20, session 21). Session 20's fine-tune of v5 with one real Kinect
-# sequence (TUM fr1/rpy) was the first continuation whose ScanNet15 did not fall (24.3 against 24.0) but lost 1.8 on
-# TUM-wide; this run adds a second real room and gives the real pairs half the mix:
-# - work_data/real/tum_fr1_rpy: TUM RGB-D fr1/rpy, 239 frames (see configs/train_cpu_tum_rpy.yaml for its source;
-#   `dm-vo convert rgbd_dataset_freiburg1_rpy work_data/real/tum_fr1_rpy --every 3`), CC BY 4.0.
-# - work_data/real/7scenes_redkitchen_tsdf: Microsoft 7-Scenes "redkitchen", one 1000-frame sequence (real Kinect v1,
-#   the dataset's KinectFusion poses), every 3rd frame -> 334, depth registered to colour by the 585/525 rescale of
-#   dm_vo.sources.sevenscenes. From github.com/andyzeng/tsdf-fusion-python@3f22a940 `data/` (the 7-Scenes frames it
-#   ships): `dm-vo convert data work_data/real/7scenes_redkitchen_tsdf --every 3`. 7-Scenes is MSR non-commercial
-#   research use only (as are most of ../shared/data/photos, which every shipped weight was trained on).
-# Checked (median relative depth residual of pairs 10-30 frames apart / photometric error warped vs a random pose):
-# fr1/rpy 0.012, 4.5 vs 17.3; redkitchen 0.007, 2.1 vs 26.5 consecutive, 13.5 vs 18.7 at 10-30 frames. Neither
-# room is in an evaluation set (ScanNet pairs, TUM fr2 desk, fr3 office; 7-Scenes stairs is the relocalization
-# benchmark's, another scene). fr1/rpy films the fr1/xyz desk: fr1/xyz VO numbers of a shipped result are same-room.
-# Mix homography 0.2 / rendered wide 0.3 / real wide 0.5; from v5, peak lr 5e-5, cosine over 1,200 steps, EMA 0.98.
+# Real RGB-D at the test sets' baselines too (issue #20, session 21). Session 20's fine-tune of v5 with one real
+# Kinect sequence (TUM fr1/rpy, pairs 10-60 frames apart at 10 Hz, 1-6 s) was the first continuation whose ScanNet15
+# did not fall (24.3 against 24.0), but TUM fr2 desk at gaps 10-19 (0.3-0.6 s at 30 Hz) lost 1.8: every real pair
+# it saw was wider than that set. This run takes the same real scene at gaps 2-40 (0.2-4 s), so real pairs cover
+# the TUM sets' baselines as well as ScanNet's, and gives them half the mix:
+# - work_data/real/tum_fr1_rpy: TUM RGB-D fr1/rpy, 239 frames (source and checks: configs/train_cpu_tum_rpy.yaml;
+#   `dm-vo convert rgbd_dataset_freiburg1_rpy work_data/real/tum_fr1_rpy --every 3`), CC BY 4.0. fr1/rpy films the
+#   fr1/xyz desk: fr1/xyz VO numbers of a shipped result are same-room numbers.
+# (A 7-Scenes redkitchen sequence found this session was taken out before any number was measured: issue #17's
+# held-out real RGB-D sequence is 200 frames / 6.8 m of a 7-Scenes scene, which that sequence subsampled matches.)
+# Mix homography 0.2 / rendered wide 0.3 / fr1/rpy 0.5; from v5, peak lr 5e-5, cosine over 1,200 steps, EMA 0.98.
 # Rule (docs/model_card.md "Session 21"), written before the run, judged once on the EMA at the last step.
-#   python -m apps.cli train --config configs/train_cpu_real2.yaml --out runs/cpu_real2 --time-budget 55
+#   python -m apps.cli train --config configs/train_cpu_rpy2.yaml --out runs/cpu_rpy2 --time-budget 70
 model:
   preset: deepmatcher-cpu
   init: matcher/weights/deepmatcher-cpu-v5.pt
@@ -41,10 +37,10 @@ data:
                work_data/synth/wide/scene_342, work_data/synth/wide/scene_343, work_data/synth/wide/scene_344,
                work_data/synth/wide/scene_345, work_data/synth/wide/scene_346, work_data/synth/wide/scene_347]
   rgbd_val_roots: [work_data/synth/val]
-  rgbd_wide_roots: [work_data/real/tum_fr1_rpy, work_data/real/7scenes_redkitchen_tsdf]
+  rgbd_wide_roots: [work_data/real/tum_fr1_rpy]
   rgbd_wide_val_roots: [work_data/synth/val]
   rgbd: {overlap_range: [0.1, 0.8], gap_range: [10, 60], depth_check: 0.05}
-  rgbd_wide: {overlap_range: [0.1, 0.8], gap_range: [10, 60], depth_check: 0.05}
+  rgbd_wide: {overlap_range: [0.1, 0.9], gap_range: [2, 40], depth_check: 0.05}
   mix: {homography: 0.2, rgbd: 0.3, rgbd_wide: 0.5}
 optim:
   lr: 5.0e-5
