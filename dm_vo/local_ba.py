@@ -16,15 +16,17 @@ keyframes), makes one landmark per track and solves, with Levenberg-Marquardt:
 - a weak prior (``weak_prior_sigma_*``) on every optimised pose, so a keyframe seeing few landmarks cannot make the
   system singular;
 - for RGB-D with ``icp``, a ``BetweenFactorPose3`` per matched keyframe pair from a point-to-plane ICP of their depth
-  images (``dm_vo.geometry.icp``; information only on the directions the surfaces constrain), Cauchy kernel widened
-  with the gates. A pair whose ICP the solution agrees with is returned with its information for the pose graph.
+  images (``dm_vo.local_ba_icp`` over ``dm_vo.geometry.icp``; information only on the directions the surfaces
+  constrain), Cauchy kernel widened with the gates. A pair whose ICP the solution agrees with is returned with its
+  information for the pose graph.
 
-Landmarks start from depth (an observation with valid depth, back-projected with the current pose) or from two-view
-triangulation (``dm_vo.geometry.triangulate``) with the current poses: of a few such candidates per track, the one
-that most observations agree with. Observations reprojecting worse than ``init_gate_px`` at the start are left out
-(gross outliers: a robust kernel only bounds their pull); after each solve the gate is tightened (/``gate_shrink``, down
-to ``outlier_px``) against the solution and the window is solved again from it, the kernel width shrinking with the
-gate (``kernel_k`` x gate / ``outlier_px``: graduated, so a badly started keyframe is pulled in, not written off).
+Landmarks start (``dm_vo.local_ba_landmarks``) from depth (an observation with valid depth, back-projected with the
+current pose) or from two-view triangulation (``dm_vo.geometry.triangulate``) with the current poses: of a few such
+candidates per track, the one that most observations agree with. Observations reprojecting worse than
+``init_gate_px`` at the start are left out (gross outliers: a robust kernel only bounds their pull); after each solve
+the gate is tightened (/``gate_shrink``, down to ``outlier_px``) against the solution and the window is solved again
+from it, the kernel width shrinking with the gate (``kernel_k`` x gate / ``outlier_px``: graduated, so a badly
+started keyframe is pulled in, not written off).
 The result gives the refined window poses, the refined landmarks (which ``dm_vo.tracking.local_map`` tracks the
 frames between keyframes against), and, for the pose graph, the relative poses of consecutive keyframes with the
 number of landmarks they share.
@@ -32,114 +34,19 @@ number of landmarks they share.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
-from typing import ClassVar
+from dataclasses import dataclass, field
 
 import gtsam
 import numpy as np
 
-from dm_vo.config_merge import NON_NEGATIVE, POSITIVE, above, at_least, one_of
-from dm_vo.geometry.icp import DepthCloud, ICPConfig, align
 from dm_vo.geometry.scale import depth_at
-from dm_vo.geometry.transforms import invert_pose, rotation_angle_deg
-from dm_vo.geometry.triangulate import triangulate
+from dm_vo.geometry.transforms import invert_pose
 from dm_vo.geometry.two_view import normalize_points
+from dm_vo.local_ba_config import LocalBAConfig
+from dm_vo.local_ba_icp import KeyframeICP
+from dm_vo.local_ba_landmarks import init_landmarks, project
 from dm_vo.tracks import build_tracks
 from dm_vo.types import Intrinsics
-
-
-@dataclass
-class LocalBAConfig:
-    """Sliding-window bundle adjustment (``configs/vo.yaml`` section ``local_ba``)."""
-
-    enabled: bool = False
-    # on in monocular runs even when not enabled, with a matcher whose keypoints persist (sift/orb/xfeat; measured
-    # 2.1 % -> 0.3 % of the path; DeepMatcher with symmetric_anchor, the VO adapter's default, or symmetric_fine
-    # false, whose keyframe keypoints are then its token centres; not with the plain symmetric midpoint; docs/vo.md)
-    monocular: bool = True
-    # on in RGB-D runs even when not enabled, with such a matcher (session 13, SIFT with the motion prior: TUM fr1
-    # xyz 6.56 -> 6.30 mm, held-out fr1 xyz 300-539 5.72 -> 4.67, 540-797 5.41 -> 4.39, seed-11 loop 13.2 -> 7.6,
-    # bundled sample 4.28 -> 2.87; synthetic seed 3 3.44 -> 3.65; docs/vo.md)
-    rgbd: bool = True
-    window: int = 8  # newest keyframes optimised (older ones that see their landmarks are held fixed)
-    cell_px: float = 2.0  # track grid cell (pixels)
-    merge_px: float = 1.5  # keypoints of one image closer than this are one observation (detector-free jitter)
-    min_views: int = 2
-    max_landmarks: int = 800  # longest tracks first (bounds the cost)
-    kernel: str = "cauchy"  # cauchy | huber (cauchy: redescending, a wrong match inside the gates pulls less)
-    kernel_k: float = 1.0  # on the whitened residual (sigma units)
-    sigma_px: float = 1.0  # projection noise
-    # Blurred keyframes, RGB-D runs: their projection sigma is sigma_px x (median / own sharpness) ** blur_sigma_power,
-    # at most blur_sigma_max (sharpness: variance of the Laplacian, median over the recent keyframes; 0 = off;
-    # monocular runs keep sigma_px: there it raised the error, synthetic 0.20 % -> 0.40 % of the path)
-    blur_sigma_power: float = 1.0  # session 15, SIFT RGB-D: synthetic seed 3 3.65 -> 3.48 mm, TUM fr1 xyz 6.30 -> 6.04
-    blur_sigma_max: float = 4.0
-    depth_sigma: float = 0.003  # RGB-D depth noise at 1 m (metres), scaled by z^2
-    # RGB-D: a point-to-plane ICP between the depth images of every keyframe pair with matches
-    # (dm_vo.geometry.icp), a BetweenFactorPose3 on the directions the surfaces constrain (depth does not blur)
-    icp: bool = True
-    icp_effective_points: float = 500.0  # the ICP information counts at most this many independent points
-    icp_max_condition: float = 100.0  # directions constrained this much worse than the best are left to the BA
-    icp_kernel_k: float = 3.0  # Cauchy kernel on the whitened 6-D ICP error
-    icp_max_correction_m: float = 0.03  # an ICP result further than this from the start pose is not used ...
-    icp_max_correction_deg: float = 2.0  # ... nor one rotated further than this
-    icp_min_inlier_fraction: float = 0.5  # ... nor one with fewer source points associated
-    # A pose-graph edge of a keyframe pair whose ICP agrees with the solve (whitened squared error at most this)
-    # adds the ICP information to its sigmas: the edge is then as certain as the surfaces make it
-    icp_consistent_chi2: float = 16.8  # chi-square, 6 degrees of freedom, 99 %
-    icp_edge_sigma_scale: float = 0.2  # ... and its sigmas shrink by this (the BA's pose then outweighs the pair's)
-    min_tri_angle_deg: float = 1.0  # monocular landmark initialisation
-    init_gate_px: float = 15.0  # observations reprojecting worse than this at the start are left out
-    outlier_px: float = 3.0  # the last gate: observations reprojecting worse than this are left out of the final solve
-    gate_shrink: float = 2.5  # the gate is divided by this after each solve, down to outlier_px (one solve per step)
-    max_iters: int = 10  # Levenberg-Marquardt iterations per solve
-    rel_error_tol: float = 1e-3  # ... which stops once the cost falls by less than this fraction
-    min_observations: int = 30  # a window keyframe with fewer observations is held fixed
-    fixed_sigma: float = 1e-6  # prior on the fixed poses
-    scale_sigma: float = 1e-3  # monocular, one fixed pose: relative sigma of the distance held to the next keyframe
-    weak_prior_sigma_rot: float = 0.1  # rad, prior on the optimised poses at their current estimate
-    weak_prior_sigma_trans: float = 0.5  # map units
-    edge_sigma_scale: float = 0.5  # pose-graph edges from the BA: sigmas_from_inliers(shared landmarks) x this
-    mono_edge_sigma_scale: float = 0.2  # ... in monocular runs (their pairwise edges carry the two-view scale drift)
-    # monocular: when a keyframe's sparse structure takes the refined landmarks, the frames already tracked against
-    # it are rescaled by the same depth ratio (their translations were measured in the old structure's units)
-    rescale_frames: bool = True
-    # Tracking frames against the window's landmarks (dm_vo.tracking.local_map), when the BA is enabled.
-    track_local_map: bool = True
-    track_with_structure: bool = True  # matches without a landmark keep the keyframe's own structure point
-    track_min_landmarks: int = 30  # fewer matches with a landmark: the keyframe-structure pose is kept
-    track_assoc_px: float = 1.5  # a matched keyframe keypoint takes the landmark observed within this distance
-    track_reproj_px: float = 1.0  # PnP RANSAC inlier threshold and final gate
-    track_sigma_px: float = 1.0  # motion-only refinement: projection noise
-    track_kernel_k: float = 1.0  # ... Cauchy kernel width (sigma units)
-    track_max_iters: int = 10  # ... Levenberg-Marquardt iterations (0: PnP's own LM pose)
-    # RGB-D with icp: a tracking frame's depth ICP against its keyframe, fused with the landmarks' projections
-    # where the two agree (dm_vo.tracking.local_map.PosePrior)
-    track_icp: bool = True
-    track_icp_chi2: float = 16.8  # ... agree: squared Mahalanobis distance under both covariances (6 dof, 99 %)
-    track_icp_max_points: int = 5000  # the frame's depth points per ICP level (a regular subsample beyond)
-    track_icp_levels: int = 1  # ... its pyramid levels and Gauss-Newton iterations (it starts from the landmarks'
-    track_icp_iterations: int = 4  # pose, a few millimetres off, where a keyframe pair starts centimetres off)
-
-    RANGES: ClassVar[dict] = {  # checked by dm_vo.config_merge.merge_config
-        "window": at_least(2), "cell_px": POSITIVE, "merge_px": NON_NEGATIVE, "min_views": at_least(2),
-        "max_landmarks": at_least(1), "kernel": one_of("cauchy", "huber"), "kernel_k": POSITIVE, "sigma_px": POSITIVE,
-        "blur_sigma_power": NON_NEGATIVE, "blur_sigma_max": at_least(1.0),
-        "depth_sigma": POSITIVE, "icp_effective_points": POSITIVE, "icp_max_condition": above(1.0),
-        "icp_kernel_k": POSITIVE, "icp_max_correction_m": POSITIVE, "icp_max_correction_deg": POSITIVE,
-        "icp_min_inlier_fraction": NON_NEGATIVE, "icp_consistent_chi2": POSITIVE, "icp_edge_sigma_scale": POSITIVE,
-        "min_tri_angle_deg": NON_NEGATIVE, "init_gate_px": POSITIVE, "outlier_px": POSITIVE,
-        "gate_shrink": above(1.0),
-        "max_iters": at_least(1), "rel_error_tol": POSITIVE, "min_observations": at_least(3),
-        "fixed_sigma": POSITIVE, "scale_sigma": POSITIVE,
-        "weak_prior_sigma_rot": POSITIVE, "weak_prior_sigma_trans": POSITIVE, "edge_sigma_scale": POSITIVE,
-        "mono_edge_sigma_scale": POSITIVE, "track_min_landmarks": at_least(4), "track_assoc_px": NON_NEGATIVE,
-        "track_reproj_px": POSITIVE,
-        "track_sigma_px": POSITIVE, "track_kernel_k": POSITIVE, "track_max_iters": NON_NEGATIVE,
-        "track_icp_chi2": POSITIVE,
-        "track_icp_max_points": at_least(100), "track_icp_levels": at_least(1),
-        "track_icp_iterations": at_least(1),
-    }
 
 
 @dataclass
@@ -195,22 +102,6 @@ def _chi2(T: np.ndarray, T_meas: np.ndarray, information: np.ndarray) -> float:
     return float(e @ information @ e)
 
 
-def project(poses: dict[int, np.ndarray], X: np.ndarray, img: np.ndarray, intr: dict[int, Intrinsics]) -> np.ndarray:
-    """Undistorted pixel projections [M,2] of world points ``X`` [M,3] in keyframes ``img`` [M] (inf behind)."""
-    out = np.full((len(X), 2), np.inf)
-    for i in np.unique(img):
-        sel = img == i
-        T = invert_pose(poses[int(i)])
-        Xc = X[sel] @ T[:3, :3].T + T[:3, 3]
-        k = intr[int(i)]
-        z = Xc[:, 2]
-        ok = z > 1e-9
-        uv = np.column_stack((k.fx * Xc[:, 0] / np.where(ok, z, 1) + k.cx, k.fy * Xc[:, 1] / np.where(ok, z, 1) + k.cy))
-        uv[~ok] = np.inf
-        out[sel] = uv
-    return out
-
-
 class LocalBA:
     """Window state (keyframes, their edges' matches) and the solve. Memory is bounded by the window."""
 
@@ -223,14 +114,7 @@ class LocalBA:
         self._depth: dict[int, np.ndarray] = {}
         self._sigma_scale: dict[int, float] = {}
         self._pairs: list[tuple[int, int, np.ndarray, np.ndarray]] = []
-        self._clouds: dict[int, DepthCloud] = {}
-        self._icp_cfg = ICPConfig(effective_points=self.cfg.icp_effective_points,
-                                  max_condition=self.cfg.icp_max_condition)
-        self._icp: dict[tuple[int, int], tuple[np.ndarray, np.ndarray] | None] = {}  # (T_ab, information) per pair
-        # A tracking frame aligns fewer of its points: one ICP per frame, not per keyframe pair
-        self._track_icp_cfg = replace(self._icp_cfg, max_points=self.cfg.track_icp_max_points,
-                                      levels=self.cfg.track_icp_levels)
-        self.icp_used = 0
+        self._icp = KeyframeICP(self.cfg, depth_range, self._depth, self._intr)
         self.runs = 0
         self.last: LocalBAResult | None = None  # the latest solve (for figures and diagnostics)
 
@@ -263,10 +147,10 @@ class LocalBA:
         self._pairs = [p for p in self._pairs if p[0] in window or p[1] in window]
         used = window | {p[0] for p in self._pairs} | {p[1] for p in self._pairs}
         self._order = [k for k in self._order if k in window]
-        for d in (self._depth, self._intr, self._sigma_scale, self._clouds):
+        for d in (self._depth, self._intr, self._sigma_scale):
             for k in [k for k in d if k not in used and k not in window]:
                 del d[k]
-        self._icp = {ab: r for ab, r in self._icp.items() if ab[0] in used and ab[1] in used}
+        self._icp.prune(used | window)
 
     def optimize(self, poses: dict[int, np.ndarray]) -> LocalBAResult | None:
         """One window solve from the current ``poses`` (camera-to-world, every keyframe the window's pairs touch).
@@ -289,7 +173,8 @@ class LocalBA:
         sel = remap[trk] >= 0
         img, uv, trk = img[sel], uv[sel], remap[trk[sel]]
         xn, uvu, z = self._measurements(img, uv)
-        X, ok = self._init_landmarks(poses, img, xn, uvu, z, trk, int(keep_t.size))
+        X, ok = init_landmarks(poses, img, xn, uvu, z, trk, int(keep_t.size), self._intr, self.cfg.init_gate_px,
+                               self.cfg.min_tri_angle_deg)
         good = ok[trk]
         img, uv, xn, uvu, z, trk = img[good], uv[good], xn[good], uvu[good], z[good], trk[good]
         if len(img) == 0:
@@ -324,7 +209,8 @@ class LocalBA:
             s = img == i
             gate0[s] = max(cfg.init_gate_px, 2.5 * float(np.median(err0[s])))
         use0 = self._enough(err0 <= gate0, trk, z, len(X))
-        icp = self._icp_factors(all_poses, set(opt), set(fixed)) if cfg.icp else []
+        icp = (self._icp.factors([(p[0], p[1]) for p in self._pairs], all_poses, set(opt), set(fixed))
+               if cfg.icp else [])
         est, X1, use = self._solve(all_poses, X, img, trk, uvu, xn, z, opt, fixed, use0, scale,
                                    cfg.init_gate_px / cfg.outlier_px, icp)
         if est is None:
@@ -386,117 +272,16 @@ class LocalBA:
         n_dep = np.bincount(trk[use & (z > 0)], minlength=n)
         return use & ((n_use[trk] >= 2) | (n_dep[trk] >= 1))
 
-    def _init_landmarks(self, poses, img, xn, uvu, z, trk, n) -> tuple[np.ndarray, np.ndarray]:
-        """World points [n,3] and a validity mask. Candidates per track: the back-projected depth of its first, second
-        and last observation with depth, and triangulations (current poses) of its first with its last, first with
-        second and second-last with last observation; the candidate that reprojects within ``init_gate_px`` in the
-        most observations wins (a wrong match then cannot place the landmark)."""
-        rank = {k: r for r, k in enumerate(sorted(set(img.tolist())))}
-        age = np.array([rank[int(i)] for i in img])
-        cands: list[tuple[np.ndarray, np.ndarray]] = []
-        by_age = np.lexsort((age, trk))  # per track, oldest keyframe first
-        d = by_age[z[by_age] > 0]
-        for pick in self._picks(trk[d], (0, 1, -1)):
-            o = d[pick]
-            X = np.zeros((n, 3))
-            for i in np.unique(img[o]):
-                s = o[img[o] == i]
-                T = poses[int(i)]
-                X[trk[s]] = np.column_stack((xn[s] * z[s, None], z[s])) @ T[:3, :3].T + T[:3, 3]
-            ok = np.zeros(n, bool)
-            ok[trk[o]] = True
-            cands.append((X, ok))
-        p0, p1, pm, p2 = self._picks(trk[by_age], (0, 1, -2, -1))
-        for u, v in ((p0, p2), (p0, p1), (pm, p2)):
-            cands.append(self._triangulate(poses, img, xn, trk, by_age[u], by_age[v], n))
-        best_X, best_n = np.zeros((n, 3)), np.zeros(n, np.int64)
-        for X, ok in cands:
-            err = np.linalg.norm(project(poses, X[trk], img, self._intr) - uvu, axis=1)
-            inl = np.bincount(trk[ok[trk] & (err <= self.cfg.init_gate_px)], minlength=n)
-            better = inl > best_n
-            best_X[better], best_n[better] = X[better], inl[better]
-        return best_X, best_n >= 2
-
-    @staticmethod
-    def _picks(sorted_trk: np.ndarray, ranks: tuple[int, ...]) -> list[np.ndarray]:
-        """For rows grouped by track (``sorted_trk``), the row of each given rank within every track (negative
-        ranks count from the end; clipped to the track)."""
-        if len(sorted_trk) == 0:
-            return [np.zeros(0, np.int64) for _ in ranks]
-        _, start, count = np.unique(sorted_trk, return_index=True, return_counts=True)
-        return [start + (np.minimum(r, count - 1) if r >= 0 else np.maximum(count + r, 0)) for r in ranks]
-
-    def _triangulate(self, poses, img, xn, trk, o0, o1, n) -> tuple[np.ndarray, np.ndarray]:
-        """Landmarks of the tracks of observations ``o0`` and ``o1`` (two views each) by two-view triangulation."""
-        X = np.zeros((n, 3))
-        ok = np.zeros(n, bool)
-        two = img[o0] != img[o1]
-        o0, o1 = o0[two], o1[two]
-        if len(o0) == 0:
-            return X, ok
-        for a, b in np.unique(np.column_stack((img[o0], img[o1])), axis=0):
-            s = (img[o0] == a) & (img[o1] == b)
-            Ta, Tb = poses[int(a)], poses[int(b)]
-            T_ba = invert_pose(Tb) @ Ta  # camera a -> camera b
-            Xa, v = triangulate(T_ba[:3, :3], T_ba[:3, 3], xn[o0[s]], xn[o1[s]], self.cfg.min_tri_angle_deg,
-                                max_reproj=self.cfg.init_gate_px / self._intr[int(a)].fx)
-            t = trk[o0[s]][v]
-            X[t] = Xa[v] @ Ta[:3, :3].T + Ta[:3, 3]
-            ok[t] = True
-        return X, ok
-
-    def _icp_factors(self, poses: dict[int, np.ndarray], opt: set[int], fixed: set[int]
-                     ) -> list[tuple[int, int, np.ndarray, np.ndarray]]:
-        """(a, b, T_ab, information) of the ICP between the depth images of every keyframe pair with matches that
-        touches an optimised keyframe; computed once per pair from the poses of the first solve that needs it."""
-        out = []
-        for a, b in sorted({(p[0], p[1]) for p in self._pairs}):
-            if not ({a, b} <= opt | fixed and {a, b} & opt):
-                continue
-            if (a, b) not in self._icp:
-                self._icp[(a, b)] = self._run_icp(a, b, invert_pose(poses[a]) @ poses[b])
-            r = self._icp[(a, b)]
-            if r is not None:
-                out.append((a, b, r[0], r[1]))
-        return out
-
-    def _cloud(self, k: int) -> DepthCloud | None:
-        if k not in self._clouds and k in self._depth:
-            self._clouds[k] = DepthCloud(self._depth[k], self._intr[k], self._icp_cfg, self.depth_range)
-        return self._clouds.get(k)
-
-    def _run_icp(self, a: int, b: int, T0: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-        """The ICP of keyframe b in a from ``T0`` (pose, information), or None where it cannot be trusted."""
-        r = self._trusted_icp(self._cloud(a), self._cloud(b), T0)
-        self.icp_used += int(r is not None)
-        return r
-
     def icp_to_keyframe(self, kf_id: int, depth: np.ndarray, intr: Intrinsics, T_kc: np.ndarray
                         ) -> tuple[np.ndarray, np.ndarray] | None:
         """The ICP of a tracking frame's ``depth`` in keyframe ``kf_id`` (still in the window) from ``T_kc``:
-        (camera-to-keyframe pose, information), or None as for a keyframe pair."""
-        ca = self._cloud(int(kf_id))
-        if ca is None or not ca.levels:
-            return None
-        cb = DepthCloud(depth, intr, self._track_icp_cfg, self.depth_range, grid=False)
-        return self._trusted_icp(ca, cb, T_kc, (self.cfg.track_icp_iterations,))
+        (camera-to-keyframe pose, information), or None where it cannot be trusted (``KeyframeICP``)."""
+        return self._icp.to_keyframe(kf_id, depth, intr, T_kc)
 
-    def _trusted_icp(self, ca: DepthCloud | None, cb: DepthCloud | None, T0: np.ndarray,
-                     iterations: tuple[int, ...] | None = None) -> tuple[np.ndarray, np.ndarray] | None:
-        """ICP of cloud b in a from ``T0``, or None where it cannot be trusted (no depth, too few points associated,
-        or a correction beyond what the matches' pose can be off by)."""
-        cfg = self.cfg
-        if ca is None or cb is None or not ca.levels or not cb.levels:
-            return None
-        r = align(ca, cb, T0, iterations)
-        if (r.inlier_fraction < cfg.icp_min_inlier_fraction or not np.any(r.information)
-                or not np.all(np.isfinite(r.information))):
-            return None
-        d = invert_pose(T0) @ r.T_ab
-        too_far = np.linalg.norm(d[:3, 3]) > cfg.icp_max_correction_m
-        if too_far or rotation_angle_deg(d[:3, :3]) > cfg.icp_max_correction_deg:
-            return None
-        return r.T_ab, r.information
+    @property
+    def icp_used(self) -> int:
+        """Keyframe-pair ICPs trusted so far."""
+        return self._icp.used
 
     def _solve(self, poses, X, img, trk, uvu, xn, z, opt, fixed, use, scale=None, widen=1.0, icp=()):
         """Levenberg-Marquardt over the window; (poses, landmarks, observation mask) or (None, None, None).
