@@ -1,4 +1,4 @@
-"""``dm-vo run`` through the real entry point: folder and MCAP inputs, default output dir, bad input."""
+"""``dm-vo run`` through the real entry point: folder, MCAP and 7-Scenes inputs, default output dir, bad input."""
 
 from __future__ import annotations
 
@@ -112,3 +112,27 @@ def test_bad_input_one_line_error_and_no_output(seq_dirs, tmp_path, capsys, case
     line = _err_line(capsys)
     assert line.startswith("dm-vo run: error:")
     assert not out.exists()
+
+
+def test_run_a_7scenes_sequence(tmp_path, capsys):
+    """A 7-Scenes ``seq-XX`` folder: colour at focal 525 (at 640 px), depth as the narrower depth camera (585) saw
+    it, camera-to-world poses; ``dm-vo run`` registers the depth and evaluates against the poses."""
+    from dm_vo.sources.sevenscenes import COLOR_FOCAL, DEPTH_FOCAL
+
+    w, h = 320, 240
+    frames = generate_sequence(12, size=(w, h), seed=2, focal_factor=COLOR_FOCAL / 640, textures="procedural")
+    seq = tmp_path / "chess" / "seq-01"
+    seq.mkdir(parents=True)
+    u, v = np.meshgrid(np.arange(w), np.arange(h))
+    c = ((w - 1) / 2, (h - 1) / 2)
+    uc = np.rint(c[0] + (u - c[0]) * COLOR_FOCAL / DEPTH_FOCAL).astype(int)  # where a depth pixel looks in colour
+    vc = np.rint(c[1] + (v - c[1]) * COLOR_FOCAL / DEPTH_FOCAL).astype(int)
+    for n, f in enumerate(frames):
+        cv2.imwrite(str(seq / f"frame-{n:06d}.color.png"), f.image)
+        cv2.imwrite(str(seq / f"frame-{n:06d}.depth.png"), np.rint(f.depth[vc, uc] * 1000).astype(np.uint16))
+        np.savetxt(seq / f"frame-{n:06d}.pose.txt", f.gt_pose)
+    out = tmp_path / "out"
+    assert main(["run", str(seq), "--out", str(out), "--matcher", "sift", "--no-progress"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    # measured 2.3 mm (the generator's principal point sits 1 % off the centre the 7-Scenes camera assumes)
+    assert s["mode"] == "rgbd" and s["tracked_frames"] == 12 and s["ate"]["rmse"] < 0.008
