@@ -235,6 +235,13 @@ def test_tum_known_camera_depth_and_gt(tmp_path):
     assert open_source(root, intrinsics="500,500,320,240").__iter__().__next__().intrinsics.fx == 500
 
 
+def test_the_image_folder_of_a_sequence_points_at_the_sequence(tmp_path):
+    root, _ = make_tum(tmp_path / "rgbd_dataset_freiburg2_desk")
+    with pytest.raises(DmVoError) as e:
+        open_source(root / "rgb")
+    assert f"give {root} itself" in one_line(e) and "TUM RGB-D sequence" in str(e.value)
+
+
 def test_tum_depth_count_mismatch_is_graceful(tmp_path):
     # fewer depth images than colour, one of them too far (30 ms) from its colour frame
     root, t = make_tum(tmp_path / "fr3_y", n=5, depth_times=[1311868169.0 + 0.005, 1311868169.1 + 0.03,

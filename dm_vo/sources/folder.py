@@ -50,6 +50,14 @@ def find_intrinsics(folder: Path, cfg: SourceConfig, what: str, side_dirs: list[
         for name in INTRINSICS_FILE_NAMES:
             if (d / name).is_file():
                 return load_intrinsics_file(d / name)
+    from dm_vo.sources.scannet import is_scannet_dir
+    from dm_vo.sources.tum import is_tum_dir
+
+    parent = folder.parent
+    for layout, test in (("TUM RGB-D sequence", is_tum_dir), ("ScanNet export", is_scannet_dir)):
+        if test(parent):  # the images of a sequence whose folder has the camera (and depth, ground truth)
+            raise DmVoError(f"{folder}: the images of the {layout} {parent}; give {parent} itself (it has the "
+                            "camera, depth and ground truth)")
     raise DmVoError(
         f"{folder}: no camera intrinsics for this {what}; pass --intrinsics fx,fy,cx,cy[,k1,k2,p1,p2,k3] "
         "or write 'fx fy cx cy' into intrinsics.txt beside the images"
