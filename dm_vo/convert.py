@@ -23,6 +23,7 @@ import cv2
 import numpy as np
 
 from dm_vo.errors import DmVoError
+from dm_vo.geometry.depth_grid import depth_on_grid
 from dm_vo.types import Frame, Intrinsics
 
 
@@ -57,26 +58,11 @@ class Undistorter:
 
 
 def depth_at_colour_size(depth: np.ndarray, camera: Intrinsics, depth_camera: Intrinsics | None = None) -> np.ndarray:
-    """Registered depth resampled (nearest) onto ``camera``'s pixel grid at the colour size.
-
-    ``depth_camera`` is the depth map's own pinhole K (same optical centre and orientation as the colour camera, as
-    ScanNet's); without it the depth is taken to be the colour camera scaled to the depth size. Each colour pixel
-    centre is carried to the depth image through the two K (pixel-centre convention, as ``Intrinsics.scaled``),
-    so an upsampled depth stays registered to the sub-pixel. Unchanged when both grids are the same.
-    """
-    h, w = depth.shape[:2]
-    if depth_camera is None:
-        depth_camera = camera
-    Kd = depth_camera if (depth_camera.width, depth_camera.height) == (w, h) else depth_camera.scaled(w, h)
-    if (w, h) == (camera.width, camera.height) and np.allclose(
-            [Kd.fx, Kd.fy, Kd.cx, Kd.cy], [camera.fx, camera.fy, camera.cx, camera.cy], atol=1e-6):
-        return depth
-    u = (np.arange(camera.width, dtype=np.float64) - camera.cx) / camera.fx * Kd.fx + Kd.cx
-    v = (np.arange(camera.height, dtype=np.float64) - camera.cy) / camera.fy * Kd.fy + Kd.cy
-    map_x = np.broadcast_to(np.rint(u).astype(np.float32), (camera.height, camera.width))
-    map_y = np.broadcast_to(np.rint(v).astype(np.float32)[:, None], (camera.height, camera.width))
-    return cv2.remap(depth, np.ascontiguousarray(map_x), np.ascontiguousarray(map_y), cv2.INTER_NEAREST,
-                     borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    """Registered depth resampled (nearest, at pixel centres) onto ``camera``'s pixel grid at the colour size
+    (``dm_vo.geometry.depth_grid``). ``depth_camera`` is the depth map's own pinhole K (same optical centre and
+    orientation as the colour camera, as ScanNet's); without it the depth is taken to be the colour camera scaled
+    to the depth size. Unchanged when both grids are the same."""
+    return depth_on_grid(depth, camera if depth_camera is None else depth_camera, camera)
 
 
 def writable_frames(frames: Iterable[Frame], report: ConvertReport, *, depth: bool = True) -> Iterator[Frame]:

@@ -10,10 +10,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable, Iterable
 
-import cv2
 import numpy as np
 
 from dm_vo.errors import DmVoError
+from dm_vo.geometry.depth_grid import depth_on_grid
 from dm_vo.geometry.transforms import invert_pose, orthonormalize
 from dm_vo.geometry.triangulate import triangulate_pair
 from dm_vo.mapdb import MapWriter
@@ -36,13 +36,7 @@ def depth_on_colour_grid(depth: np.ndarray, K_depth: Intrinsics, K_colour: Intri
     camera, e.g. ScanNet's registered depth) so that its pixels follow ``K_colour`` scaled to the depth size."""
     h, w = depth.shape[:2]
     Kc = K_colour.scaled(w, h) if (K_colour.width, K_colour.height) != (w, h) else K_colour
-    Kd = K_depth.scaled(w, h) if (K_depth.width, K_depth.height) != (w, h) else K_depth
-    if np.allclose([Kc.fx, Kc.fy, Kc.cx, Kc.cy], [Kd.fx, Kd.fy, Kd.cx, Kd.cy], atol=1e-3):
-        return depth
-    uu, vv = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
-    map_x = (uu - Kc.cx) / Kc.fx * Kd.fx + Kd.cx
-    map_y = (vv - Kc.cy) / Kc.fy * Kd.fy + Kd.cy
-    return cv2.remap(depth.astype(np.float32), map_x, map_y, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return depth_on_grid(depth.astype(np.float32, copy=False), K_depth, Kc, atol=1e-3)
 
 
 @dataclass

@@ -11,7 +11,7 @@ import logging
 import struct
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator, Sequence
+from typing import Iterator, Sequence, TypeVar
 
 import cv2
 import numpy as np
@@ -248,8 +248,11 @@ class FileFrameSource(FrameSource):
             raise DmVoError(f"{self.path}: no readable frames; every image failed to decode")
 
 
-def select_entries(entries: list[FileEntry], cfg: SourceConfig) -> list[FileEntry]:
-    """Apply start / step / max_frames to a sequence's entries."""
+_Entry = TypeVar("_Entry")
+
+
+def select_entries(entries: list[_Entry], cfg: SourceConfig) -> list[_Entry]:
+    """Apply start / step / max_frames to a sequence's entries (file entries, or any per-frame items)."""
     sel = FrameSelector(cfg)
     out = []
     for i, e in enumerate(entries):

@@ -21,7 +21,8 @@ import numpy as np
 from dm_vo.errors import DmVoError
 from dm_vo.geometry.transforms import orthonormalize
 from dm_vo.sources.base import FrameSource
-from dm_vo.sources.config import FrameSelector, SourceConfig
+from dm_vo.sources.config import SourceConfig
+from dm_vo.sources.files import select_entries
 from dm_vo.sources.intrinsics import resolve_intrinsics_arg
 from dm_vo.types import Frame, Intrinsics
 
@@ -94,14 +95,7 @@ class SevenScenesSource(FrameSource):
         for sd in seq_dirs:
             colours = sorted((f for f in sd.iterdir() if _FRAME_RE.search(f.name)), key=lambda f: f.name)
             files += [(sd, f) for f in colours]
-        sel = FrameSelector(cfg)
-        self._files = []
-        for i, entry in enumerate(files):
-            if sel.done:
-                break
-            if sel.keep(i):
-                sel.accept()
-                self._files.append(entry)
+        self._files = select_entries(files, cfg)
         if not self._files:
             raise DmVoError(f"{p}: no frame left after start={cfg.start}, step={cfg.step}; check the frame range")
         given = resolve_intrinsics_arg(cfg.intrinsics)
