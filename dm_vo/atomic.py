@@ -111,9 +111,10 @@ def make_temp(path: str | os.PathLike, directory: bool = False) -> Path:
 
 
 @contextlib.contextmanager
-def _interrupts_deferred() -> Iterator[None]:
-    """Hold SIGINT/SIGTERM back for a few file operations, so an interrupt can land neither between a temporary's
-    creation and the ``try`` that removes it nor between two renames; it is acted on when the block ends.
+def interrupts_deferred() -> Iterator[None]:
+    """Hold SIGINT/SIGTERM back for a few operations that must not be cut in half, so an interrupt can land neither
+    between a temporary's creation and the ``try`` that removes it nor between two renames (nor inside a
+    constructor whose half-built object would fail in its finaliser); it is acted on when the block ends.
 
     Python runs signal handlers in the main thread only, so a block elsewhere cannot be interrupted anyway. The
     handlers are swapped rather than the signals masked: a process-directed signal goes to any thread that does
@@ -147,7 +148,7 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     path = Path(path)
     tmp_path: Path | None = None
     try:
-        with _interrupts_deferred():
+        with interrupts_deferred():
             tmp_path = make_temp(path)
             os.chmod(tmp_path, 0o666 & ~_umask())  # mkstemp makes 0600; results should get normal permissions
         yield tmp_path
@@ -205,11 +206,11 @@ def atomic_dir(path: str | os.PathLike, overwrite: bool = True, command: str | N
     path = Path(path)
     tmp: Path | None = None
     try:
-        with _interrupts_deferred():
+        with interrupts_deferred():
             tmp = make_temp(path, directory=True)
             os.chmod(tmp, 0o777 & ~_umask())
         yield tmp
-        with _interrupts_deferred():  # an interrupt between the two renames below would lose both results
+        with interrupts_deferred():  # an interrupt between the two renames below would lose both results
             if command is not None:
                 from dm_vo.output_guard import write_marker
 

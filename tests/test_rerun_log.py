@@ -99,3 +99,32 @@ def test_logger_keeps_only_the_open_segment(tmp_path):
     assert log.trajectory.total == 1000 and len(log.trajectory._open) <= 50
     assert len(log.ground_truth._open) <= 50
     log.close()
+
+
+def test_an_interrupt_while_the_recording_is_made_waits_for_it(tmp_path, monkeypatch):
+    """SIGINT / SIGTERM landing inside the SDK's RecordingStream constructor used to leave a half-built stream whose
+    finaliser failed at exit ('Exception ignored ... no attribute inner'); the interrupt now comes after it."""
+    import signal
+    import sys
+
+    import rerun as rr
+
+    real_init = rr.RecordingStream.__init__
+
+    def interrupted_init(self, *a, **k):
+        signal.raise_signal(signal.SIGINT)  # Python runs the handler at its next check: before the real init
+        real_init(self, *a, **k)
+
+    unraisable = []
+    monkeypatch.setattr(sys, "unraisablehook", lambda u: unraisable.append(u))
+    monkeypatch.setattr(rr.RecordingStream, "__init__", interrupted_init)
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)  # a background job starts with SIGINT ignored
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            RerunLogger(tmp_path / "r.rrd")
+    finally:
+        signal.signal(signal.SIGINT, old)
+    import gc
+
+    gc.collect()
+    assert not unraisable, [str(u.exc_value) for u in unraisable]

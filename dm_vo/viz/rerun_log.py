@@ -34,6 +34,7 @@ import cv2
 import numpy as np
 import rerun as rr
 
+from dm_vo.atomic import interrupts_deferred
 from dm_vo.config_merge import NON_NEGATIVE, at_least, between
 from dm_vo.geometry.transforms import rot_to_quat
 
@@ -132,7 +133,8 @@ class RerunLogger:
         batcher = None
         if not stream and self.cfg.batch_seconds > 0:
             batcher = rr.ChunkBatcherConfig(flush_tick=float(self.cfg.batch_seconds), flush_num_bytes=8 << 20)
-        self.rec = rr.RecordingStream(application_id, batcher_config=batcher)
+        with interrupts_deferred():  # interrupted inside, the half-built stream's __del__ fails at exit
+            self.rec = rr.RecordingStream(application_id, batcher_config=batcher)
         sinks = []
         if path is not None:
             sinks.append(rr.FileSink(str(path)))
