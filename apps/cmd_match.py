@@ -24,6 +24,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--subpixel", action="store_true",
                    help="refine image 1's match points photometrically at full resolution (better two-view poses "
                         "at small baselines; docs/matcher.md \"Photometric refinement\")")
+    p.add_argument("--covisible", action="store_true",
+                   help="match again on the crops holding the first pass's confident matches (wide baselines with a "
+                        "zoom or a small overlap; docs/matcher.md \"Co-visible re-matching\")")
     p.add_argument("--max-draw", type=positive_int, default=2000, help="draw at most this many (most confident) matches")
     p.set_defaults(func=run)
 
@@ -81,12 +84,14 @@ def run(args: argparse.Namespace) -> int:
                  is_ours=lambda p: png_tag(p) == "match")
     img0, img1 = _read(args.image0), _read(args.image1)
     matcher = DeepMatcherMatcher(preset=args.preset, weights=args.weights, device=args.device,
-                                 precision=args.precision, subpixel=args.subpixel)
+                                 precision=args.precision, subpixel=args.subpixel, covisible=args.covisible or None)
     t0 = time.perf_counter()
     m = matcher.match(img0, img1)
     dt = time.perf_counter() - t0
     state = "trained" if matcher.trained else "RANDOM weights"
-    text = f"{len(m)} matches  {matcher.preset} ({state}){'  + photometric refinement' if args.subpixel else ''}"
+    extras = "".join(t for on, t in ((args.subpixel, "  + photometric refinement"),
+                                     (args.covisible, "  + co-visible re-match")) if on)
+    text = f"{len(m)} matches  {matcher.preset} ({state}){extras}"
     _save(args.out, draw_matches(img0, img1, m.kpts0, m.kpts1, m.confidence, args.max_draw, text))
     mean = float(m.confidence.mean()) if len(m) else 0.0
     print(f"{len(m)} matches (mean confidence {mean:.3f}) in {dt:.2f} s, preset {matcher.preset} ({state}), "

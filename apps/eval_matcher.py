@@ -63,6 +63,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--symmetric-fine", action=argparse.BooleanOptionalAction, default=None,
                     help="refine in both directions and average (default: the manifest's for shipped weights, "
                          "else the checkpoint's setting)")
+    ap.add_argument("--covisible", action=argparse.BooleanOptionalAction, default=None,
+                    help="match again on the crops holding the first pass's confident matches (matcher/covisible.py; "
+                         "default: the manifest's for shipped weights, else the checkpoint's setting)")
     ap.add_argument("--subpixel", action="store_true",
                     help="also DeepMatcher with its matches refined photometrically at full resolution "
                          "(dm_vo.matchers.subpixel; an option of the VO, off by default), as deepmatcher+subpixel")
@@ -89,7 +92,7 @@ def _run(args: argparse.Namespace) -> int:
     size = tuple(int(v) for v in args.size.lower().split("x")) if args.checkpoint else None
     matchers = build_matchers(args.checkpoint, size, baselines=not args.no_baselines, xfeat=not args.no_xfeat,
                               fine_passes=args.fine_passes, symmetric_fine=args.symmetric_fine,
-                              subpixel=args.subpixel)
+                              subpixel=args.subpixel, covisible_rematch=args.covisible)
     gaps = [int(g) for g in args.tum_gaps.split(",") if g.strip()] if args.tum else []
     wide: list[int] = []
     if args.tum_wide:
@@ -107,7 +110,8 @@ def _run(args: argparse.Namespace) -> int:
         net = getattr(matchers.get(REFERENCE), "model", None)
         meta = {"checkpoint": args.checkpoint, "size": args.size, "results": results, "bootstrap": comparison,
                 "fine_passes": net.config.fine_passes if net is not None else None,
-                "symmetric_fine": net.config.symmetric_fine if net is not None else None}
+                "symmetric_fine": net.config.symmetric_fine if net is not None else None,
+                "covisible_rematch": net.config.covisible_rematch if net is not None else None}
         write_text_atomic(args.out, json.dumps(meta, indent=2, default=float))
         write_text_atomic(Path(args.out).with_suffix(".md"), md + "\n")
         write_recall_curves(results, Path(args.out))

@@ -22,6 +22,7 @@ import torch
 
 from matcher.checkpoint import load_checkpoint, model_from_checkpoint
 from matcher.config import MatcherConfig, load_preset
+from matcher.covisible import rematch_covisible
 from matcher.errors import MatcherError
 from matcher.geometry import rescale_points
 from matcher.model import DeepMatcher
@@ -188,8 +189,16 @@ class MatcherModel:
     def match(self, image0: np.ndarray, image1: np.ndarray) -> dict[str, np.ndarray]:
         """Match two uint8 images (gray or BGR, any size). Returns numpy ``kpts0`` [K,2], ``kpts1`` [K,2] in each
         image's ORIGINAL pixels, ``confidence`` [K] in (0,1] (= G_ij * c), plus ``coarse_confidence`` (G_ij)
-        and ``fine_confidence`` (c)."""
-        return self.match_features(self.extract(image0), self.extract(image1))
+        and ``fine_confidence`` (c). With ``covisible_rematch`` the crops holding the first pass's confident
+        matches are matched again (``matcher.covisible``); cached ``extract`` features cannot do that, so
+        ``match_features`` is always the single pass."""
+        f0, f1 = self.extract(image0), self.extract(image1)
+        out = self.match_features(f0, f1)
+        if not self.config.covisible_rematch:
+            return out
+        return rematch_covisible(lambda c0, c1: self.match_features(self.extract(c0), self.extract(c1)),
+                                 to_gray(image0), to_gray(image1), out, (f0.hw_i[1], f0.hw_i[0]),
+                                 (f1.hw_i[1], f1.hw_i[0]), self.config)
 
     def __repr__(self) -> str:
         state = "trained" if self.trained else "RANDOM weights"

@@ -49,6 +49,12 @@ class MatcherConfig:
     # with symmetric_fine: kpt0 stays on its token centre and kpt1 is the symmetric estimate of that centre's match
     # (the averaged correspondence moved back onto the centre), so an image 0 keeps one keypoint grid in every pair
     symmetric_anchor: bool = False
+    # co-visible re-matching (ours, matcher/covisible.py; image-pair matching, ``MatcherModel.match``): after the
+    # first pass, match again on the crops holding the confident matches, resampled to the full network size
+    covisible_rematch: bool = False
+    covisible_quantile: float = 5.0  # percent of the confident matches each side of a box may leave out
+    covisible_margin: float = 0.2  # a box widened by this fraction of its size
+    covisible_min_gain: float = 1.2  # re-match only when a box is this many times smaller than its image (area)
     # Inference
     resolution: tuple[int, int] = (640, 480)  # working (W, H), multiples of 8
     # >0: the input keeps the image's aspect ratio, long side scaled down to this (never up), sides rounded to
@@ -82,6 +88,10 @@ class MatcherConfig:
             raise MatcherError(f"{where}: input_long_side must be 0 or a positive multiple of 8; got {self.input_long_side}")
         if int(self.fine_passes) != self.fine_passes or self.fine_passes < 1:
             raise MatcherError(f"{where}: fine_passes must be an integer >= 1; got {self.fine_passes}")
+        if not 0 <= self.covisible_quantile < 50 or self.covisible_margin < 0 or not self.covisible_min_gain >= 1:
+            raise MatcherError(f"{where}: covisible_quantile must be in [0, 50), covisible_margin >= 0 and "
+                               f"covisible_min_gain >= 1; got {self.covisible_quantile}, {self.covisible_margin}, "
+                               f"{self.covisible_min_gain}")
         if self.num_units < 0 or self.fine_units < 0:
             raise MatcherError(f"{where}: num_units and fine_units must be >= 0")
 

@@ -90,3 +90,22 @@ def test_drawing_is_tagged_so_the_next_run_may_replace_it_but_not_a_users_png(tm
         assert main(["match", str(tmp_path / "bad.png"), str(img), "--out", str(ours)]) == 1
         err = capsys.readouterr().err
         assert words in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_match_with_the_covisible_rematch_finds_more_on_a_zoomed_pair(tmp_path, capsys):
+    """Shipped weights; image 1 is image 0's centre zoomed 1.5x (tests/test_covisible.py has the accuracy)."""
+    from tests.test_eval_pairs import texture
+
+    img0 = texture(0, 320, 240)
+    z = 1.5
+    H = np.array([[z, 0, 160 * (1 - z) + 0.5 * (z - 1)], [0, z, 120 * (1 - z) + 0.5 * (z - 1)], [0, 0, 1]])
+    p0, p1 = tmp_path / "a.png", tmp_path / "b.png"
+    cv2.imwrite(str(p0), img0)
+    cv2.imwrite(str(p1), cv2.warpPerspective(img0, H, (320, 240)))
+    counts = {}
+    for extra in ([], ["--covisible"]):
+        rc = main(["match", str(p0), str(p1), "--out", str(tmp_path / f"m{len(extra)}.png"), "--precision", "fp32",
+                   *extra])
+        assert rc == 0
+        counts[bool(extra)] = int(capsys.readouterr().out.split()[0])
+    assert counts[True] > 1.3 * counts[False]

@@ -181,3 +181,24 @@ def test_build_matchers_measures_shipped_weights_as_the_vo_runs_them(capsys) -> 
     assert "--fine-passes 1 --no-symmetric-fine" in capsys.readouterr().err
     cfg = build_matchers(str(file), (96, 64), baselines=False, fine_passes=1, symmetric_fine=False)["deepmatcher"]
     assert (cfg.model.config.fine_passes, cfg.model.config.symmetric_fine) == (1, False)
+
+
+def test_eval_and_the_api_run_the_same_covisible_second_pass() -> None:
+    import cv2
+
+    from dm_vo.eval.matcher_comparison import build_matchers
+    from matcher import load_model
+    from matcher.weights import default_preset, shipped_weights
+    from tests.test_eval_pairs import texture
+
+    img0 = texture(0, 320, 240)
+    z = 1.5
+    H = np.array([[z, 0, 160 * (1 - z) + 0.5 * (z - 1)], [0, z, 120 * (1 - z) + 0.5 * (z - 1)], [0, 0, 1]])
+    img1 = cv2.warpPerspective(img0, H, (320, 240))
+    ev = build_matchers(str(shipped_weights(default_preset())), None, baselines=False,
+                        covisible_rematch=True)["deepmatcher"]
+    assert ev.model.config.covisible_rematch
+    m = ev.match(img0, img1)
+    api = load_model(precision="fp32", overrides={"covisible_rematch": True}).match(img0, img1)
+    assert len(m) == len(api["kpts0"]) > 0
+    assert np.abs(m.kpts0 - api["kpts0"]).max() < 1e-2 and np.abs(m.kpts1 - api["kpts1"]).max() < 1e-2

@@ -25,6 +25,7 @@ import numpy as np
 
 from dm_vo.matchers.base import Matcher, Matches
 from dm_vo.matchers.subpixel import SubpixelConfig, refine_matches
+from matcher.covisible import rematch_covisible
 
 REFERENCE = "deepmatcher"
 # the wide-baseline split of the TUM fr2 desk frames (issue #20): pairs 1.0-1.9 s apart at 10 Hz, 55 pairs of
@@ -60,60 +61,67 @@ class DeepMatcherEval(Matcher):
         else:
             W, H = w // 8 * 8, h // 8 * 8
         r = cv2.resize(g, (W, H), interpolation=cv2.INTER_AREA) if (W, H) != (w, h) else g
-        t = self.torch.from_numpy(r).float().div(255.0)[None, None].to(self.device)
-        return t, (w / W, h / H), g
+        return self._tensor(r), (w / W, h / H), g
+
+    def _tensor(self, gray: np.ndarray) -> Any:
+        return self.torch.from_numpy(gray).float().div(255.0)[None, None].to(self.device)
+
+    def _net_matches(self, t0: Any, s0: tuple[float, float], t1: Any, s1: tuple[float, float]) -> dict:
+        """One network pass on two input tensors; points mapped back by the scales (original / input)."""
+        with self.torch.no_grad():
+            out = self.model(t0, t1)
+        k0 = (out["kpts0"].float().cpu().numpy() + 0.5) * np.array(s0) - 0.5
+        k1 = (out["kpts1"].float().cpu().numpy() + 0.5) * np.array(s1) - 0.5
+        return {"kpts0": k0.astype(np.float32), "kpts1": k1.astype(np.float32),
+                "confidence": np.clip(out["score"].float().cpu().numpy(), 1e-6, 1).astype(np.float32)}
 
     def match_features(self, feats0: Any, feats1: Any) -> Matches:
         (t0, s0, g0), (t1, s1, g1) = feats0, feats1
-        with self.torch.no_grad():
-            out = self.model(t0, t1)
-        k0 = out["kpts0"].float().cpu().numpy()
-        k1 = out["kpts1"].float().cpu().numpy()
-        sc = out["score"].float().cpu().numpy()
-        k0 = (k0 + 0.5) * np.array(s0) - 0.5
-        k1 = (k1 + 0.5) * np.array(s1) - 0.5
-        m = Matches(k0.astype(np.float32), k1.astype(np.float32), np.clip(sc, 1e-6, 1).astype(np.float32))
+        out = self._net_matches(t0, s0, t1, s1)
+        if self.model.config.covisible_rematch:  # the same second pass as matcher.api.MatcherModel.match
+            out = rematch_covisible(
+                lambda c0, c1: self._net_matches(self._tensor(c0), (1.0, 1.0), self._tensor(c1), (1.0, 1.0)),
+                g0, g1, out, (t0.shape[-1], t0.shape[-2]), (t1.shape[-1], t1.shape[-2]), self.model.config)
+        m = Matches(out["kpts0"], out["kpts1"], out["confidence"])
         if self.subpixel is not None and self.subpixel.enabled:
             m = refine_matches(g0, g1, m, self.subpixel)[0]
         return m
 
 
-def apply_refinement_options(model, fine_passes: int | None, symmetric_fine: bool | None) -> None:
-    """Override the checkpoint's inference refinement (``MatcherConfig.fine_passes`` / ``symmetric_fine``)."""
+def apply_inference_options(model, options: dict) -> None:
+    """Override the checkpoint's inference settings (``MatcherConfig`` fields, e.g. ``fine_passes``,
+    ``symmetric_fine``, ``covisible_rematch``; None values are left as they are)."""
     from dataclasses import replace
 
-    changes = {k: v for k, v in (("fine_passes", fine_passes), ("symmetric_fine", symmetric_fine)) if v is not None}
+    changes = {k: v for k, v in options.items() if v is not None}
     if changes:
         model.config = replace(model.config, **changes)  # re-validated by MatcherConfig.__post_init__
 
 
-def _shipped_defaults(checkpoint: str, fine_passes: int | None,
-                      symmetric_fine: bool | None) -> tuple[int | None, bool | None]:
-    """Shipped weights are measured with the manifest's refinement settings (what the VO and ``dm-vo match`` run
+def _shipped_defaults(checkpoint: str, options: dict) -> dict:
+    """Shipped weights are measured with the manifest's inference settings (what the VO and ``dm-vo match`` run
     them with), not the file's training-time ones, unless the caller sets them; a note on stderr says which."""
     from matcher.weights import shipped_inference_for_file
 
     found = shipped_inference_for_file(checkpoint)
     if found is None:
-        return fine_passes, symmetric_fine
+        return options
     preset, inference = found
-    if fine_passes is None:
-        fine_passes = inference.get("fine_passes")
-    if symmetric_fine is None:
-        symmetric_fine = inference.get("symmetric_fine")
-    print(f"{checkpoint}: the shipped {preset} weights, measured with fine_passes {fine_passes}, symmetric_fine "
-          f"{symmetric_fine} (the paper's single pass: --fine-passes 1 --no-symmetric-fine)", file=sys.stderr)
-    return fine_passes, symmetric_fine
+    options = {k: inference.get(k) if v is None else v for k, v in options.items()}
+    print(f"{checkpoint}: the shipped {preset} weights, measured with "
+          + ", ".join(f"{k} {v}" for k, v in options.items() if v is not None)
+          + " (the paper's single pass: --fine-passes 1 --no-symmetric-fine)", file=sys.stderr)
+    return options
 
 
 def build_matchers(checkpoint: str | None, size: tuple[int, int] | None, baselines: bool = True, xfeat: bool = True,
                    fine_passes: int | None = None, symmetric_fine: bool | None = None,
-                   subpixel: bool = False) -> dict[str, Matcher]:
+                   subpixel: bool = False, covisible_rematch: bool | None = None) -> dict[str, Matcher]:
     """DeepMatcher from ``checkpoint`` (training run .pt or shipped weights, the latter with the manifest's
-    refinement settings where ``fine_passes`` / ``symmetric_fine`` are None) at network input ``size`` (W, H), and
-    the SIFT / ORB / XFeat+LighterGlue baselines (XFeat skipped with a note on stderr where it is not installed).
-    ``subpixel``: DeepMatcher a second time, its matches refined photometrically (``dm_vo.matchers.subpixel``, an
-    option of the VO adapter, off by default), as ``deepmatcher+subpixel``."""
+    inference settings where ``fine_passes`` / ``symmetric_fine`` / ``covisible_rematch`` are None) at network input
+    ``size`` (W, H), and the SIFT / ORB / XFeat+LighterGlue baselines (XFeat skipped with a note on stderr where it
+    is not installed). ``subpixel``: DeepMatcher a second time, its matches refined photometrically
+    (``dm_vo.matchers.subpixel``, an option of the VO adapter, off by default), as ``deepmatcher+subpixel``."""
     from dm_vo.errors import DmVoError
 
     matchers: dict[str, Matcher] = {}
@@ -121,8 +129,9 @@ def build_matchers(checkpoint: str | None, size: tuple[int, int] | None, baselin
         from matcher.train.export import load_any
 
         model = load_any(checkpoint)
-        fine_passes, symmetric_fine = _shipped_defaults(checkpoint, fine_passes, symmetric_fine)
-        apply_refinement_options(model, fine_passes, symmetric_fine)
+        options = {"fine_passes": fine_passes, "symmetric_fine": symmetric_fine,
+                   "covisible_rematch": covisible_rematch}
+        apply_inference_options(model, _shipped_defaults(checkpoint, options))
         matchers[REFERENCE] = DeepMatcherEval(model, size)
         if subpixel:
             matchers["deepmatcher+subpixel"] = DeepMatcherEval(model, size, subpixel=SubpixelConfig())

@@ -15,6 +15,7 @@ from dm_vo.errors import DmVoError
 from dm_vo.matchers.base import Matcher, Matches
 from dm_vo.matchers.sift import to_gray
 from dm_vo.matchers.subpixel import SubpixelConfig, refine_matches
+from matcher.covisible import rematch_covisible
 
 
 _LIBC: ctypes.CDLL | None | bool = False  # False: not looked up yet; None: not glibc
@@ -42,10 +43,11 @@ def release_freed_memory() -> bool:
 
 @dataclass
 class DeepMatcherFeatures:
-    """The network's features of one image and, for the photometric refinement, its full-resolution grayscale."""
+    """The network's features of one image and, for the photometric refinement or the co-visible re-match, its
+    full-resolution grayscale."""
 
     net: Any  # matcher.api.Features
-    gray: np.ndarray | None  # uint8 [H,W]; None when the refinement is off
+    gray: np.ndarray | None  # uint8 [H,W]; None when neither is on
 
 
 def subpixel_config(option: bool | dict | SubpixelConfig | None) -> SubpixelConfig:
@@ -71,7 +73,9 @@ class DeepMatcherMatcher(Matcher):
     release_memory (after each matching, return the freed heap pages to the system, glibc only: without it the
     multi-megabyte transient tensors fragment the heap and RSS grows with every frame; see docs/vo.md "Memory with
     DeepMatcher"), subpixel (true / false / settings of ``dm_vo.matchers.subpixel.SubpixelConfig``: image 1's
-    points refined photometrically at full resolution, image 0's kept; docs/matcher.md "Photometric refinement").
+    points refined photometrically at full resolution, image 0's kept; docs/matcher.md "Photometric refinement"),
+    covisible (the crops holding a pair's confident matches matched again, ``matcher/covisible.py``; None = the
+    weights' setting, off for the shipped ones; docs/matcher.md "Co-visible re-matching").
     ``input_sizes`` records the network input used for each image size seen."""
 
     name = "deepmatcher"
@@ -89,6 +93,7 @@ class DeepMatcherMatcher(Matcher):
         symmetric_anchor: bool | None = True,
         release_memory: bool = True,
         subpixel: bool | dict | SubpixelConfig | None = False,
+        covisible: bool | None = None,
     ) -> None:
         from matcher import MatcherError, load_model
 
@@ -96,7 +101,7 @@ class DeepMatcherMatcher(Matcher):
             weights = None
         overrides = {k: v for k, v in (("resolution", None if resolution is None else list(resolution)),
                                         ("fine_passes", fine_passes), ("symmetric_fine", symmetric_fine),
-                                        ("symmetric_anchor", symmetric_anchor))
+                                        ("symmetric_anchor", symmetric_anchor), ("covisible_rematch", covisible))
                      if v is not None} or None
         try:
             self.model = load_model(preset, weights=weights, device=device, precision=precision, compile=compile,
@@ -126,7 +131,8 @@ class DeepMatcherMatcher(Matcher):
         except MatcherError as e:
             raise DmVoError(str(e)) from None
         self.input_sizes.setdefault(feats.image_size, (feats.hw_i[1], feats.hw_i[0]))
-        return DeepMatcherFeatures(feats, to_gray(image) if self.subpixel.enabled else None)
+        keep_gray = self.subpixel.enabled or self.model.config.covisible_rematch
+        return DeepMatcherFeatures(feats, to_gray(image) if keep_gray else None)
 
     def input_size(self, width: int, height: int) -> tuple[int, int]:
         """Network input (w, h) for a ``width`` x ``height`` image."""
@@ -145,6 +151,11 @@ class DeepMatcherMatcher(Matcher):
 
     def match_features(self, feats0: DeepMatcherFeatures, feats1: DeepMatcherFeatures) -> Matches:
         out = self.model.match_features(feats0.net, feats1.net)
+        if self.model.config.covisible_rematch and feats0.gray is not None and feats1.gray is not None:
+            model = self.model
+            out = rematch_covisible(lambda c0, c1: model.match_features(model.extract(c0), model.extract(c1)),
+                                    feats0.gray, feats1.gray, out, (feats0.net.hw_i[1], feats0.net.hw_i[0]),
+                                    (feats1.net.hw_i[1], feats1.net.hw_i[0]), model.config)
         if self.release_memory:
             release_freed_memory()
         m = Matches(out["kpts0"], out["kpts1"], out["confidence"])
