@@ -41,7 +41,7 @@ def covisible_box(points: np.ndarray, width: int, height: int, aspect: float, qu
     matched content."""
     lo = np.percentile(points, quantile, axis=0)
     hi = np.percentile(points, 100.0 - quantile, axis=0)
-    cx, cy = (lo + hi) / 2.0
+    cx, cy = (lo + hi) / 2.0  # placed from pixel-centre coordinates: half a pixel only moves the crop, as measured
     bw, bh = (hi - lo) * (1.0 + margin)
     if bw < bh * aspect:
         bw = bh * aspect
