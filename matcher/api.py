@@ -196,9 +196,15 @@ class MatcherModel:
         out = self.match_features(f0, f1)
         if not self.config.covisible_rematch:
             return out
+        return self.covisible_second_pass(to_gray(image0), to_gray(image1), f0, f1, out)
+
+    def covisible_second_pass(self, gray0: np.ndarray, gray1: np.ndarray, f0: Features, f1: Features,
+                              first: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """``first`` (a ``match_features`` result of ``f0``/``f1``) matched again on the crops of the uint8
+        grayscale originals that hold its confident matches (``matcher.covisible``); ``first`` where nothing gains."""
         return rematch_covisible(lambda c0, c1: self.match_features(self.extract(c0), self.extract(c1)),
-                                 to_gray(image0), to_gray(image1), out, (f0.hw_i[1], f0.hw_i[0]),
-                                 (f1.hw_i[1], f1.hw_i[0]), self.config)
+                                 gray0, gray1, first, (f0.hw_i[1], f0.hw_i[0]), (f1.hw_i[1], f1.hw_i[0]),
+                                 self.config)
 
     def __repr__(self) -> str:
         state = "trained" if self.trained else "RANDOM weights"

@@ -94,14 +94,12 @@ def test_drawing_is_tagged_so_the_next_run_may_replace_it_but_not_a_users_png(tm
 
 def test_match_with_the_covisible_rematch_finds_more_on_a_zoomed_pair(tmp_path, capsys):
     """Shipped weights; image 1 is image 0's centre zoomed 1.5x (tests/test_covisible.py has the accuracy)."""
-    from tests.test_eval_pairs import texture
+    from tests.test_covisible import zoomed_pair
 
-    img0 = texture(0, 320, 240)
-    z = 1.5
-    H = np.array([[z, 0, 160 * (1 - z) + 0.5 * (z - 1)], [0, z, 120 * (1 - z) + 0.5 * (z - 1)], [0, 0, 1]])
+    img0, img1, _ = zoomed_pair(1.5)
     p0, p1 = tmp_path / "a.png", tmp_path / "b.png"
     cv2.imwrite(str(p0), img0)
-    cv2.imwrite(str(p1), cv2.warpPerspective(img0, H, (320, 240)))
+    cv2.imwrite(str(p1), img1)
     counts = {}
     for extra in ([], ["--covisible"]):
         rc = main(["match", str(p0), str(p1), "--out", str(tmp_path / f"m{len(extra)}.png"), "--precision", "fp32",

@@ -13,6 +13,17 @@ from matcher.covisible import (MIN_MATCHES, Box, covisible_box, covisible_boxes,
 from matcher.errors import MatcherError
 
 
+def zoomed_pair(z: float = 1.5) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A 320x240 texture, its centre zoomed ``z`` times, and the homography from the first to the second."""
+    import cv2
+
+    from tests.test_eval_pairs import texture
+
+    img0 = texture(0, 320, 240)
+    H = np.array([[z, 0, 160 * (1 - z) + 0.5 * (z - 1)], [0, z, 120 * (1 - z) + 0.5 * (z - 1)], [0, 0, 1]])
+    return img0, cv2.warpPerspective(img0, H, (320, 240), flags=cv2.INTER_LINEAR), H
+
+
 def ramp(w: int, h: int) -> np.ndarray:
     """Image whose value is linear in x and y (bilinear and area resampling reproduce it exactly inside)."""
     x, y = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
@@ -113,12 +124,8 @@ def test_shipped_weights_on_a_zoomed_pair_find_more_and_better_matches_with_the_
     import cv2
 
     from matcher import load_model
-    from tests.test_eval_pairs import texture
 
-    img0 = texture(0, 320, 240)
-    z = 1.5
-    H = np.array([[z, 0, 160 * (1 - z) + 0.5 * (z - 1)], [0, z, 120 * (1 - z) + 0.5 * (z - 1)], [0, 0, 1]])
-    img1 = cv2.warpPerspective(img0, H, (320, 240), flags=cv2.INTER_LINEAR)
+    img0, img1, H = zoomed_pair(1.5)
     good = {}
     for on in (False, True):
         out = load_model(precision="fp32", overrides={"covisible_rematch": on}).match(img0, img1)

@@ -184,17 +184,12 @@ def test_build_matchers_measures_shipped_weights_as_the_vo_runs_them(capsys) -> 
 
 
 def test_eval_and_the_api_run_the_same_covisible_second_pass() -> None:
-    import cv2
-
     from dm_vo.eval.matcher_comparison import build_matchers
     from matcher import load_model
     from matcher.weights import default_preset, shipped_weights
-    from tests.test_eval_pairs import texture
+    from tests.test_covisible import zoomed_pair
 
-    img0 = texture(0, 320, 240)
-    z = 1.5
-    H = np.array([[z, 0, 160 * (1 - z) + 0.5 * (z - 1)], [0, z, 120 * (1 - z) + 0.5 * (z - 1)], [0, 0, 1]])
-    img1 = cv2.warpPerspective(img0, H, (320, 240))
+    img0, img1, _ = zoomed_pair(1.5)
     ev = build_matchers(str(shipped_weights(default_preset())), None, baselines=False,
                         covisible_rematch=True)["deepmatcher"]
     assert ev.model.config.covisible_rematch

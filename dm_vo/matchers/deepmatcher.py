@@ -15,7 +15,6 @@ from dm_vo.errors import DmVoError
 from dm_vo.matchers.base import Matcher, Matches
 from dm_vo.matchers.sift import to_gray
 from dm_vo.matchers.subpixel import SubpixelConfig, refine_matches
-from matcher.covisible import rematch_covisible
 
 
 _LIBC: ctypes.CDLL | None | bool = False  # False: not looked up yet; None: not glibc
@@ -152,10 +151,7 @@ class DeepMatcherMatcher(Matcher):
     def match_features(self, feats0: DeepMatcherFeatures, feats1: DeepMatcherFeatures) -> Matches:
         out = self.model.match_features(feats0.net, feats1.net)
         if self.model.config.covisible_rematch and feats0.gray is not None and feats1.gray is not None:
-            model = self.model
-            out = rematch_covisible(lambda c0, c1: model.match_features(model.extract(c0), model.extract(c1)),
-                                    feats0.gray, feats1.gray, out, (feats0.net.hw_i[1], feats0.net.hw_i[0]),
-                                    (feats1.net.hw_i[1], feats1.net.hw_i[0]), model.config)
+            out = self.model.covisible_second_pass(feats0.gray, feats1.gray, feats0.net, feats1.net, out)
         if self.release_memory:
             release_freed_memory()
         m = Matches(out["kpts0"], out["kpts1"], out["confidence"])
