@@ -35,10 +35,12 @@ number of landmarks they share.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Callable
 
 import gtsam
 import numpy as np
 
+from dm_vo.geometry.rolling_shutter import is_rolling, rectify_points
 from dm_vo.geometry.scale import depth_at
 from dm_vo.geometry.transforms import invert_pose
 from dm_vo.geometry.two_view import normalize_points
@@ -46,7 +48,9 @@ from dm_vo.local_ba_config import LocalBAConfig
 from dm_vo.local_ba_icp import KeyframeICP
 from dm_vo.local_ba_landmarks import init_landmarks, project
 from dm_vo.tracks import build_tracks
-from dm_vo.types import Intrinsics
+from dm_vo.types import CameraVelocity, Intrinsics
+
+VelocityOf = Callable[[], "CameraVelocity | None"]
 
 
 @dataclass
@@ -113,18 +117,24 @@ class LocalBA:
         self._intr: dict[int, Intrinsics] = {}
         self._depth: dict[int, np.ndarray] = {}
         self._sigma_scale: dict[int, float] = {}
+        self._velocity: dict[int, VelocityOf] = {}  # rolling-shutter keyframes: their velocity, read at each solve
         self._pairs: list[tuple[int, int, np.ndarray, np.ndarray]] = []
         self._icp = KeyframeICP(self.cfg, depth_range, self._depth, self._intr)
         self.runs = 0
         self.last: LocalBAResult | None = None  # the latest solve (for figures and diagnostics)
 
     def add_keyframe(self, kf_id: int, intrinsics: Intrinsics, depth: np.ndarray | None = None,
-                     sigma_scale: float = 1.0) -> None:
+                     sigma_scale: float = 1.0, velocity: VelocityOf | None = None) -> None:
         """Register a new keyframe (its dense metric depth when the run has depth; ``sigma_scale`` multiplies the
-        projection sigma of its observations)."""
+        projection sigma of its observations; ``velocity()``: its camera velocity, read at each solve since it
+        becomes known, or better, after the keyframe is made)."""
         kf_id = int(kf_id)
         self._intr[kf_id] = intrinsics
         self._sigma_scale[kf_id] = float(sigma_scale)
+        mode = self.cfg.rolling_shutter
+        if velocity is not None and intrinsics.readout_s > 0.0 and (mode == "all" or (mode == "rgbd" and
+                                                                                     depth is not None)):
+            self._velocity[kf_id] = velocity
         if depth is not None:
             self._depth[kf_id] = depth
         if kf_id not in self._order:
@@ -147,7 +157,7 @@ class LocalBA:
         self._pairs = [p for p in self._pairs if p[0] in window or p[1] in window]
         used = window | {p[0] for p in self._pairs} | {p[1] for p in self._pairs}
         self._order = [k for k in self._order if k in window]
-        for d in (self._depth, self._intr, self._sigma_scale):
+        for d in (self._depth, self._intr, self._sigma_scale, self._velocity):
             for k in [k for k in d if k not in used and k not in window]:
                 del d[k]
         self._icp.prune(used | window)
@@ -179,6 +189,7 @@ class LocalBA:
         img, uv, xn, uvu, z, trk = img[good], uv[good], xn[good], uvu[good], z[good], trk[good]
         if len(img) == 0:
             return None
+        self._rectify(poses, X, img, uv, trk, xn, uvu, z)
         order = {k: n for n, k in enumerate(sorted(set(img.tolist()) | set(win)))}
         counts = {int(k): int(c) for k, c in zip(*np.unique(img, return_counts=True))}
         opt = [k for k in win if counts.get(k, 0) >= cfg.min_observations]
@@ -263,6 +274,28 @@ class LocalBA:
                 zi = depth_at(d, uv[s], (k.width, k.height))
                 z[s] = np.where((zi > lo) & (zi < hi), zi, 0.0)
         return xn, uvu, z
+
+    def _rectify(self, poses: dict[int, np.ndarray], X: np.ndarray, img: np.ndarray, uv: np.ndarray, trk: np.ndarray,
+                 xn: np.ndarray, uvu: np.ndarray, z: np.ndarray) -> None:
+        """In place: the observations of rolling-shutter keyframes with a known velocity moved to the keyframe's
+        timestamp (``dm_vo.geometry.rolling_shutter``), each at its measured depth or, without one, at its
+        landmark's start depth, so the factors see one camera pose per keyframe."""
+        for i in np.unique(img):
+            get = self._velocity.get(int(i))
+            vel = get() if get is not None else None
+            k = self._intr[int(i)]
+            if not is_rolling(k, vel):
+                continue
+            s = np.flatnonzero(img == i)
+            T = invert_pose(poses[int(i)])
+            d = np.where(z[s] > 0, z[s], (X[trk[s]] @ T[:3, :3].T + T[:3, 3])[:, 2])
+            s = s[d > 1e-6]
+            Xt = rectify_points(uv[s], d[d > 1e-6], k, vel)
+            front = Xt[:, 2] > 1e-6
+            s, Xt = s[front], Xt[front]
+            xn[s] = Xt[:, :2] / Xt[:, 2:3]
+            uvu[s] = np.column_stack((k.fx * xn[s, 0] + k.cx, k.fy * xn[s, 1] + k.cy))
+            z[s] = np.where(z[s] > 0, Xt[:, 2], 0.0)
 
     @staticmethod
     def _enough(use: np.ndarray, trk: np.ndarray, z: np.ndarray, n: int) -> np.ndarray:

@@ -65,6 +65,12 @@ class LocalBAConfig:
     # monocular: when a keyframe's sparse structure takes the refined landmarks, the frames already tracked against
     # it are rescaled by the same depth ratio (their translations were measured in the old structure's units)
     rescale_frames: bool = True
+    # Rolling-shutter cameras (frontend.rolling_shutter_ms, TUM fr1): each observation of a keyframe with a known
+    # velocity is moved to the keyframe's timestamp (at its depth, else its landmark's start depth) before the
+    # solve, for keyframes with depth (rgbd), every keyframe (all) or none (none). Session 23, TUM fr1/rpy RGB-D
+    # SIFT 15.2 -> 13.7 mm, fr1 xyz SIFT 6.29 -> 6.36, DeepMatcher 4.76 -> 4.72; monocular runs swing both ways
+    # (fr1/rpy SIFT 29.6 -> 22.5 mm, DeepMatcher frames 0-119 16.6 -> 31.3 mm and a lost frame): not by default
+    rolling_shutter: str = "rgbd"
     # Tracking frames against the window's landmarks (dm_vo.tracking.local_map), when the BA is enabled.
     track_local_map: bool = True
     track_with_structure: bool = True  # matches without a landmark keep the keyframe's own structure point
@@ -89,6 +95,7 @@ class LocalBAConfig:
         "depth_sigma": POSITIVE, "icp_effective_points": POSITIVE, "icp_max_condition": above(1.0),
         "icp_kernel_k": POSITIVE, "icp_max_correction_m": POSITIVE, "icp_max_correction_deg": POSITIVE,
         "icp_min_inlier_fraction": NON_NEGATIVE, "icp_consistent_chi2": POSITIVE, "icp_edge_sigma_scale": POSITIVE,
+        "rolling_shutter": one_of("rgbd", "all", "none"),
         "min_tri_angle_deg": NON_NEGATIVE, "init_gate_px": POSITIVE, "outlier_px": POSITIVE,
         "gate_shrink": above(1.0),
         "max_iters": at_least(1), "rel_error_tol": POSITIVE, "min_observations": at_least(3),

@@ -3,13 +3,16 @@ gauge and scale stay fixed."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import cv2
 import numpy as np
 import pytest
 
+from dm_vo.geometry.rolling_shutter import row_offsets
 from dm_vo.geometry.transforms import invert_pose, make_pose
 from dm_vo.local_ba import LocalBA, LocalBAConfig
-from dm_vo.types import Intrinsics
+from dm_vo.types import CameraVelocity, Intrinsics
 
 W, H = 320, 240
 INTR = Intrinsics(250.0, 250.0, 159.5, 119.5, W, H)
@@ -181,6 +184,45 @@ def test_monocular_gauge_and_scale_stay_fixed_without_context():
     assert max_err(res2, gt) < 1e-3
 
 
+def _rolling_projection(T_wc: np.ndarray, X: np.ndarray, intr: Intrinsics, vel: CameraVelocity) -> np.ndarray:
+    """Pixels [N,2] of world points in a rolling-shutter image: row y is read s(y) after the timestamp by the camera
+    at T_wc @ Exp(s (v, w)) (first order, as ``dm_vo.geometry.rolling_shutter`` models it); solved for the row by
+    fixed-point iteration."""
+    uv, _ = project(T_wc, X)
+    for _ in range(8):
+        s = row_offsets(uv, intr)
+        out = np.zeros_like(uv)
+        for n in range(len(X)):
+            T = T_wc @ make_pose(cv2.Rodrigues(vel.w * s[n])[0], vel.v * s[n])
+            out[n] = project(T, X[n : n + 1])[0][0]
+        uv = out
+    return uv
+
+
+def test_rolling_shutter_observations_are_rectified_with_the_keyframes_velocity():
+    """Monocular window seen through a 30 ms rolling shutter at 0.6 m/s and 30 deg/s: with each keyframe's velocity
+    (``rolling_shutter: all``) the solve converges to ground truth; without it (``none``, and the default ``rgbd``
+    for keyframes without depth) the poses stay centimetres off."""
+    gt, X = gt_poses(), scene(n=400)
+    intr = replace(INTR, readout_s=0.03)
+    vel = CameraVelocity(np.array([0.6, 0.0, 0.1]), np.radians([0.0, 30.0, 0.0]))
+    uv = [_rolling_projection(T, X, intr, vel) for T in gt]
+    vis = [project(T, X)[1] for T in gt]
+    errs = {}
+    for mode in ("all", "rgbd", "none"):
+        ba = LocalBA(LocalBAConfig(window=8, rolling_shutter=mode))
+        for k in range(N_KF):
+            ba.add_keyframe(k, intr, None, velocity=lambda: vel)
+            for a in range(max(0, k - 3), k):
+                both = vis[a] & vis[k]
+                ba.add_pair(a, k, uv[a][both], uv[k][both])
+        res = ba.optimize(perturbed(gt))
+        assert res is not None
+        errs[mode] = max_err(res, gt)
+    assert errs["all"] < 1e-3 and errs["none"] > 10 * errs["all"], errs  # measured 0.3 mm against 23 mm
+    assert errs["rgbd"] == errs["none"]  # the default rectifies keyframes with depth only
+
+
 @pytest.mark.parametrize("shrink, solves", [(2.5, 3), (5.0, 2)])
 def test_gate_shrink_sets_the_number_of_solves_and_both_converge(shrink, solves, monkeypatch):
     gt, X = gt_poses(), scene()
@@ -259,6 +301,26 @@ def test_frontend_with_local_ba_lowers_the_ate_of_a_synthetic_sequence():
     fe = Frontend(create_matcher("sift", contrast_threshold=0.01), local_ba=LocalBAConfig(enabled=True))
     drive(fe, [replace(f, depth=None) for f in frames])
     assert fe.mono and fe.stats["local_ba_runs"] > 0 and fe.stats["blurred_keyframes"] == 0
+
+
+def test_rectified_keyframes_lower_the_ate_of_a_rolling_shutter_rgbd_sequence():
+    """End to end: a synthetic RGB-D sequence rendered row by row with a 30 ms readout, tracked with the frontend's
+    rolling-shutter correction; the local BA's keyframe observations rectified (default ``rgbd``) or not."""
+    from dm_vo.eval.trajectory_metrics import evaluate_ape
+    from dm_vo.matchers import create_matcher
+    from dm_vo.synth.generate import generate_sequence
+    from dm_vo.tracking.frontend import Frontend, drive
+    from dm_vo.trajectory_io import Trajectory
+
+    frames = generate_sequence(40, size=(192, 144), seed=5, speed=1.0, textures="procedural", readout_s=0.03)
+    ate = {}
+    for mode in ("rgbd", "none"):
+        fe = Frontend(create_matcher("sift", contrast_threshold=0.01), local_ba=LocalBAConfig(rolling_shutter=mode))
+        tr = drive(fe, frames)
+        assert len(tr.poses) == len(frames) and fe.stats["local_ba_runs"] > 0
+        ref = Trajectory(tr.timestamps, np.stack(tr.gt_poses))
+        ate[mode] = evaluate_ape(ref, Trajectory(tr.timestamps, tr.poses), align_mode="se3", sync=False).stats["rmse"]
+    assert ate["rgbd"] < 0.85 * ate["none"], ate  # measured 16.4 mm -> 11.6 mm
 
 
 def test_monocular_and_rgbd_runs_get_local_ba_by_default():

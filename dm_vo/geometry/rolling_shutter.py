@@ -50,13 +50,19 @@ def to_frame_time(X_row: np.ndarray, s: np.ndarray, velocity: CameraVelocity) ->
     return np.einsum("nij,nj->ni", R, np.asarray(X_row, np.float64)) + np.outer(s, velocity.v)
 
 
+def rectify_points(kpts: np.ndarray, depth: np.ndarray, intr: Intrinsics, velocity: CameraVelocity) -> np.ndarray:
+    """The 3-D points [N,3] behind pixel keypoints [N,2] of a rolling-shutter image, with their depth [N] along the
+    row camera's axis, in the camera at the frame's timestamp."""
+    kpts = np.asarray(kpts, np.float64).reshape(-1, 2)
+    x = normalize_points(kpts, intr)
+    return to_frame_time(np.column_stack((x, np.ones(len(x)))) * np.asarray(depth, np.float64)[:, None],
+                         row_offsets(kpts, intr), velocity)
+
+
 def rectify_keypoints(kpts: np.ndarray, depth: np.ndarray, intr: Intrinsics, velocity: CameraVelocity) -> np.ndarray:
     """Pixel keypoints [N,2] of a rolling-shutter image, with their depth [N] along the row camera's axis, as a
     global-shutter pinhole camera at the timestamp would see them: pixels of ``pinhole(intr)``."""
-    kpts = np.asarray(kpts, np.float64).reshape(-1, 2)
-    x = normalize_points(kpts, intr)
-    X = to_frame_time(np.column_stack((x, np.ones(len(x)))) * np.asarray(depth, np.float64)[:, None],
-                      row_offsets(kpts, intr), velocity)
+    X = rectify_points(kpts, depth, intr, velocity)
     z = np.where(np.abs(X[:, 2]) > 1e-12, X[:, 2], 1e-12)
     return np.column_stack((intr.fx * X[:, 0] / z + intr.cx, intr.fy * X[:, 1] / z + intr.cy))
 

@@ -117,7 +117,8 @@ class Frontend:
         self.adder = KeyframeAdder(cfg, self.tv_cfg, self.graph, self.keyframes, self.segments, self.builder,
                                    self.ba_hook, self._records, self.stats, self.timings)
         self.start = SegmentStart(self.graph, self.keyframes, self.segments, self.builder, self.relpose,
-                                  self.mono_init, self._records, self.stats, self._add_keyframe, self.adder.baselines)
+                                  self.mono_init, self._records, self.stats, self._add_keyframe, self.adder.baselines,
+                                  self._extract)
         self._mono: bool | None = None
         self._mode_fixed = False  # mono / RGB-D is decided by the first keyframe
         self._gap = False  # the previous frame was skipped or lost: the camera may have moved anywhere

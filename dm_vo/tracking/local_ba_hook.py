@@ -72,7 +72,8 @@ class LocalBAHook:
         # RGB-D only: in monocular runs (landmarks from triangulation) it raised the error (docs/vo.md)
         scale = self._blur.sigma_scale(kf.frame.image) if not self.mono else 1.0
         self.stats["blurred_keyframes"] += int(scale > 1.0)
-        self.ba.add_keyframe(kf.id, kf.frame.intrinsics, kf.depth, scale)
+        frame = kf.frame
+        self.ba.add_keyframe(kf.id, frame.intrinsics, kf.depth, scale, velocity=lambda: frame.velocity)
 
     def add_edge(self, i: int, j: int, rel: Relative) -> None:
         """The edge's geometric inliers: PnP's, plus the essential matrix's (monocular PnP only sees matches that
@@ -131,7 +132,9 @@ class LocalBAHook:
         rectified, too few matches have a landmark, or the solve fails."""
         lm = self.local_map
         if lm is None or kf.id not in lm or is_rolling(frame.intrinsics, frame.velocity):
-            return rel  # (the window's landmarks are not rectified: a rolling-shutter frame keeps its own pose)
+            # A rolling-shutter frame keeps its own rectified pose against the keyframe's depth: against the
+            # window's (rectified) landmarks, with its keypoints rectified too, TUM fr1 xyz went 6.4 -> 8.4 mm.
+            return rel
         with self.timings.timed("geometry"):
             m = rel.matches
             X = lm.points(kf.id, m.kpts0)

@@ -1,5 +1,7 @@
 """The first keyframes of a segment: one from a frame's own depth (RGB-D runs), or, monocular, the two keyframes
-of a two-view initialisation (``mono_init``) with the frames buffered while it waited for parallax."""
+of a two-view initialisation (``mono_init``) with the frames buffered while it waited for parallax. A buffered frame
+that cannot be posed against the first keyframe (few of its matches land on the first structure) is matched again
+against the second one."""
 
 from __future__ import annotations
 
@@ -19,6 +21,7 @@ from dm_vo.tracking.segments import Segments
 from dm_vo.types import Frame
 
 AddKeyframe = Callable[[Frame, Any, Keyframe, Relative], "KeyframeEvent | None"]
+Extract = Callable[[np.ndarray], Any]
 
 
 class SegmentStart:
@@ -27,10 +30,10 @@ class SegmentStart:
 
     def __init__(self, graph: PoseGraph, keyframes: KeyframeMemory, segments: Segments, builder: GraphBuilder,
                  relpose: RelativePose, mono_init: MonoInitializer, records: FrameRecords, stats: dict[str, int],
-                 add_keyframe: AddKeyframe, baselines: list[float]):
+                 add_keyframe: AddKeyframe, baselines: list[float], extract: Extract):
         self.graph, self.keyframes, self.segments, self.builder = graph, keyframes, segments, builder
         self.relpose, self.mono_init, self.records, self.stats = relpose, mono_init, records, stats
-        self.add_keyframe, self.baselines = add_keyframe, baselines
+        self.add_keyframe, self.baselines, self.extract = add_keyframe, baselines, extract
 
     def from_depth(self, frame: Frame, feats: Any, anchor: np.ndarray) -> FrameResult:
         """First keyframe of a segment in a depth run (``lost`` when the frame has no usable depth)."""
@@ -48,7 +51,8 @@ class SegmentStart:
 
     def monocular(self, frame: Frame, feats: Any, anchor: np.ndarray) -> FrameResult:
         """Two-view initialisation; once ready, the first keyframe with its triangulated points, the buffered
-        frames tracked against it (PnP), and the current frame as the second keyframe."""
+        frames tracked against it (PnP), the current frame as the second keyframe, and the buffered frames the
+        first keyframe could not pose tracked against the second."""
         ready = self.mono_init.step(frame, feats, self.baselines)
         if not isinstance(ready, MonoInitReady):
             return ready
@@ -60,11 +64,14 @@ class SegmentStart:
         self.records.append(ref.index, ref.timestamp, kf0.id, np.eye(4), ref.gt_pose)
         events = [KeyframeEvent(kf0.id, ref, self.graph.pose(kf0.id), ready.points_uv.astype(np.float64),
                                 ready.points_depth, kf0.descriptor, kf0.depth)]
+        unposed = []
         for pf, pm in ready.pending:  # buffered frames: PnP against the new structure
             rel = self.relpose.from_matches(kf0, pf, pm)
             if rel is not None:
                 self.records.append(pf.index, pf.timestamp, kf0.id, rel.T_kc, pf.gt_pose)
                 self.stats["tracked"] += 1
+            else:
+                unposed.append(pf)
         self.stats["tracked"] += 1
         rel = ready.rel
         kf0.first_inliers = rel.num_inliers
@@ -75,5 +82,18 @@ class SegmentStart:
             return FrameResult(frame.index, frame.timestamp, "tracked", self.graph.pose(kf0.id) @ rel.T_kc, kf0.id,
                                rel.matches, rel.inliers, keyframes=events)
         events.append(event)
+        self._track_against_second(unposed, event.kf_id)
         return FrameResult(frame.index, frame.timestamp, "keyframe", event.pose, event.kf_id, rel.matches,
                            rel.inliers, keyframes=events)
+
+    def _track_against_second(self, frames: list[Frame], kf_id: int) -> None:
+        """Buffered frames the first keyframe could not pose, matched against the second keyframe ``kf_id``
+        (its structure triangulated from the whole initial pair, and the later frames are nearer to it)."""
+        kf1 = self.keyframes.current
+        if kf1 is None or kf1.id != kf_id:
+            return
+        for pf in frames:
+            rel = self.relpose.relative(kf1, pf, self.extract(pf.image))
+            if rel is not None:
+                self.records.append(pf.index, pf.timestamp, kf1.id, rel.T_kc, pf.gt_pose)
+                self.stats["tracked"] += 1
