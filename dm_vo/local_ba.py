@@ -126,8 +126,8 @@ class LocalBA:
     def add_keyframe(self, kf_id: int, intrinsics: Intrinsics, depth: np.ndarray | None = None,
                      sigma_scale: float = 1.0, velocity: VelocityOf | None = None) -> None:
         """Register a new keyframe (its dense metric depth when the run has depth; ``sigma_scale`` multiplies the
-        projection sigma of its observations; ``velocity()``: its camera velocity, read at each solve since it
-        becomes known, or better, after the keyframe is made)."""
+        projection sigma of its observations; ``velocity()``: its camera velocity or None, read at every solve:
+        the frontend replaces it by a central difference once the next frame is tracked)."""
         kf_id = int(kf_id)
         self._intr[kf_id] = intrinsics
         self._sigma_scale[kf_id] = float(sigma_scale)

@@ -64,7 +64,7 @@ class SegmentStart:
         self.records.append(ref.index, ref.timestamp, kf0.id, np.eye(4), ref.gt_pose)
         events = [KeyframeEvent(kf0.id, ref, self.graph.pose(kf0.id), ready.points_uv.astype(np.float64),
                                 ready.points_depth, kf0.descriptor, kf0.depth)]
-        unposed = []
+        unposed: list[Frame] = []
         for pf, pm in ready.pending:  # buffered frames: PnP against the new structure
             rel = self.relpose.from_matches(kf0, pf, pm)
             if rel is not None:
@@ -88,7 +88,7 @@ class SegmentStart:
 
     def _track_against_second(self, frames: list[Frame], kf_id: int) -> None:
         """Buffered frames the first keyframe could not pose, matched against the second keyframe ``kf_id``
-        (its structure triangulated from the whole initial pair, and the later frames are nearer to it)."""
+        (its own points, triangulated against the first, and nearer in time to the later buffered frames)."""
         kf1 = self.keyframes.current
         if kf1 is None or kf1.id != kf_id:
             return
