@@ -67,10 +67,11 @@ class LocalBAConfig:
     rescale_frames: bool = True
     # Rolling-shutter cameras (frontend.rolling_shutter_ms, TUM fr1): each observation of a keyframe with a known
     # velocity is moved to the keyframe's timestamp (at its depth, else its landmark's start depth) before the
-    # solve, for keyframes with depth (rgbd), every keyframe (all) or none (none). Session 23, TUM fr1/rpy RGB-D
-    # SIFT 15.2 -> 13.7 mm, fr1 xyz SIFT 6.29 -> 6.36, DeepMatcher 4.76 -> 4.72; monocular runs swing both ways
-    # (fr1/rpy SIFT 29.6 -> 22.5 mm, DeepMatcher frames 0-119 16.6 -> 31.3 mm and a lost frame): not by default
-    rolling_shutter: str = "rgbd"
+    # solve, for keyframes with depth (rgbd), every keyframe (all) or none (none). Session 23, none -> rgbd: TUM
+    # fr1/rpy RGB-D SIFT 15.2 -> 13.7 mm but DeepMatcher 10.8 -> 13.0, fr1 xyz SIFT 6.29 -> 6.36, DeepMatcher
+    # 4.76 -> 4.72; none -> all, monocular fr1/rpy SIFT 29.6 -> 22.5 mm, DeepMatcher frames 0-119 16.6 -> 31.3 mm
+    # and a lost frame. Mixed on real frames (synthetic 16.4 -> 11.6 mm): off by default
+    rolling_shutter: str = "none"
     # Tracking frames against the window's landmarks (dm_vo.tracking.local_map), when the BA is enabled.
     track_local_map: bool = True
     track_with_structure: bool = True  # matches without a landmark keep the keyframe's own structure point

@@ -201,7 +201,7 @@ def _rolling_projection(T_wc: np.ndarray, X: np.ndarray, intr: Intrinsics, vel: 
 
 def test_rolling_shutter_observations_are_rectified_with_the_keyframes_velocity():
     """Monocular window seen through a 30 ms rolling shutter at 0.6 m/s and 30 deg/s: with each keyframe's velocity
-    (``rolling_shutter: all``) the solve converges to ground truth; without it (``none``, and the default ``rgbd``
+    (``rolling_shutter: all``) the solve converges to ground truth; without it (``none``, the default, and ``rgbd``
     for keyframes without depth) the poses stay centimetres off."""
     gt, X = gt_poses(), scene(n=400)
     intr = replace(INTR, readout_s=0.03)
@@ -220,7 +220,7 @@ def test_rolling_shutter_observations_are_rectified_with_the_keyframes_velocity(
         assert res is not None
         errs[mode] = max_err(res, gt)
     assert errs["all"] < 1e-3 and errs["none"] > 10 * errs["all"], errs  # measured 0.3 mm against 23 mm
-    assert errs["rgbd"] == errs["none"]  # the default rectifies keyframes with depth only
+    assert errs["rgbd"] == errs["none"]  # rgbd leaves keyframes without depth alone
 
 
 @pytest.mark.parametrize("shrink, solves", [(2.5, 3), (5.0, 2)])
@@ -305,7 +305,7 @@ def test_frontend_with_local_ba_lowers_the_ate_of_a_synthetic_sequence():
 
 def test_rectified_keyframes_lower_the_ate_of_a_rolling_shutter_rgbd_sequence():
     """End to end: a synthetic RGB-D sequence rendered row by row with a 30 ms readout, tracked with the frontend's
-    rolling-shutter correction; the local BA's keyframe observations rectified (default ``rgbd``) or not."""
+    rolling-shutter correction; the local BA's keyframe observations rectified (``rgbd``) or not (the default)."""
     from dm_vo.eval.trajectory_metrics import evaluate_ape
     from dm_vo.matchers import create_matcher
     from dm_vo.synth.generate import generate_sequence

@@ -170,7 +170,7 @@ loop_closure:
 #   rolling_shutter: with a rolling-shutter camera (frontend.rolling_shutter_ms, TUM fr1) every observation of a
 #   keyframe whose velocity is known is moved to the keyframe's timestamp before the solve (at its measured depth,
 #   else at its landmark's start depth), so the window sees one camera pose per keyframe: rgbd (keyframes with
-#   depth), all (monocular runs too: measured both better and worse on TUM fr1/rpy, docs/vo.md) or none.
+#   depth), all (monocular runs too) or none (default: on TUM fr1 it helped SIFT and hurt DeepMatcher, docs/vo.md).
 local_ba:
   enabled: false
   monocular: true
@@ -195,7 +195,7 @@ local_ba:
   icp_min_inlier_fraction: 0.5
   icp_consistent_chi2: 16.8
   icp_edge_sigma_scale: 0.2
-  rolling_shutter: rgbd
+  rolling_shutter: none
   min_tri_angle_deg: 1.0
   init_gate_px: 15.0
   outlier_px: 3.0
