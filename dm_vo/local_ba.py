@@ -289,8 +289,9 @@ class LocalBA:
             s = np.flatnonzero(img == i)
             T = invert_pose(poses[int(i)])
             d = np.where(z[s] > 0, z[s], (X[trk[s]] @ T[:3, :3].T + T[:3, 3])[:, 2])
-            s = s[d > 1e-6]
-            Xt = rectify_points(uv[s], d[d > 1e-6], k, vel)
+            ahead = d > 1e-6
+            s = s[ahead]
+            Xt = rectify_points(uv[s], d[ahead], k, vel)
             front = Xt[:, 2] > 1e-6
             s, Xt = s[front], Xt[front]
             xn[s] = Xt[:, :2] / Xt[:, 2:3]

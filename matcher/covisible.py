@@ -6,9 +6,10 @@ step), so the first pass spends most tokens on content without a partner. Croppi
 boxes gives that part more tokens and brings the two scales closer (the idea of overlap estimation before matching,
 as in OETR / MESA, here read off the first pass's own matches). The second pass's matches replace the first's.
 
-Pure numpy + OpenCV; ``matcher.api.MatcherModel.match`` and the pair evaluation run the passes. Coordinates: points
-in pixel-centre convention (pixel i is centred at i); boxes in the continuous image plane where pixel i spans
-[i, i+1], so a crop of box (x, y, w, h) resampled to (W, H) maps a point p to (p + 0.5 - x) * W / w - 0.5.
+numpy + OpenCV (points mapped back with ``matcher.geometry.rescale_points``); ``matcher.api.MatcherModel.match``
+and the pair evaluation run the passes. Coordinates: points in pixel-centre convention (pixel i is centred at i);
+boxes in the continuous image plane where pixel i spans [i, i+1], so a crop of box (x, y, w, h) resampled to
+(W, H) maps a point p to (p + 0.5 - x) * W / w - 0.5.
 """
 
 from __future__ import annotations
@@ -18,6 +19,8 @@ from typing import Callable
 
 import cv2
 import numpy as np
+
+from matcher.geometry import rescale_points
 
 MIN_MATCHES = 30  # fewer first-pass matches say too little about the overlap: keep the first pass
 MIN_SIDE_FRACTION = 0.25  # a box is never narrower than this share of the image width
@@ -91,8 +94,8 @@ def crop_resampled(gray: np.ndarray, box: Box, size: tuple[int, int]) -> np.ndar
 
 def from_crop(points: np.ndarray, box: Box, size: tuple[int, int]) -> np.ndarray:
     """Points [K,2] in a ``crop_resampled(.., box, size)`` image back to the original image's pixels."""
-    s = np.array([box.w / size[0], box.h / size[1]])
-    return ((points + 0.5) * s - 0.5 + np.array([box.x, box.y])).astype(np.float32)
+    p = rescale_points(np.asarray(points, np.float64), (box.w / size[0], box.h / size[1]))
+    return (p + np.array([box.x, box.y])).astype(np.float32)
 
 
 def rematch_covisible(match_crops: Callable[[np.ndarray, np.ndarray], dict], gray0: np.ndarray, gray1: np.ndarray,

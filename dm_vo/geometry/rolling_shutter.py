@@ -16,6 +16,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from dm_vo.geometry.pnp import PnPConfig, PnPResult, reprojection_errors
+from dm_vo.geometry.scale import backproject
 from dm_vo.geometry.two_view import normalize_points
 from dm_vo.types import CameraVelocity, Intrinsics
 
@@ -54,9 +55,7 @@ def rectify_points(kpts: np.ndarray, depth: np.ndarray, intr: Intrinsics, veloci
     """The 3-D points [N,3] behind pixel keypoints [N,2] of a rolling-shutter image, with their depth [N] along the
     row camera's axis, in the camera at the frame's timestamp."""
     kpts = np.asarray(kpts, np.float64).reshape(-1, 2)
-    x = normalize_points(kpts, intr)
-    return to_frame_time(np.column_stack((x, np.ones(len(x)))) * np.asarray(depth, np.float64)[:, None],
-                         row_offsets(kpts, intr), velocity)
+    return to_frame_time(backproject(normalize_points(kpts, intr), depth), row_offsets(kpts, intr), velocity)
 
 
 def rectify_keypoints(kpts: np.ndarray, depth: np.ndarray, intr: Intrinsics, velocity: CameraVelocity) -> np.ndarray:
