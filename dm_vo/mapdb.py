@@ -167,6 +167,12 @@ class MapWriter:
         rows = np.column_stack([np.full(len(d), float(kf_id)), uv, d]).tolist()  # one conversion, no per-point loop
         self._db.executemany("INSERT INTO keyframe_points VALUES (CAST(? AS INTEGER),?,?,?)", rows)
 
+    def replace_points(self, kf_id: int, uv: np.ndarray, depth: np.ndarray) -> None:
+        """The keyframe's sparse points become ``uv`` [P,2] / ``depth`` [P] (a monocular keyframe's structure after
+        the local BA refined it)."""
+        self._db.execute("DELETE FROM keyframe_points WHERE keyframe_id=?", (int(kf_id),))
+        self.add_points(kf_id, uv, depth)
+
     def read_keyframe(self, kf_id: int) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray] | None:
         """Image, depth (or None) and sparse points (uv [P,2], depth [P]) of a keyframe written so far, or None:
         VO relocalization reads old keyframes back instead of keeping them in memory."""

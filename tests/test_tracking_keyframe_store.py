@@ -62,3 +62,52 @@ def test_map_store_writes_the_map_and_reads_it_back(tmp_path):
     assert sorted(kfs) == [0, 1] and kfs[1].name == "kf1"
     assert np.allclose(kfs[0].descriptor, 0.5) and np.allclose(kfs[1].descriptor, 1.0)
     r.close()
+
+
+def test_replace_points_in_both_stores(tmp_path):
+    img = _image()
+    new_uv, new_z = np.array([[7.0, 8.0], [9.0, 1.0], [2.0, 3.0]]), np.array([0.5, 0.6, 0.7])
+    mem = MemoryKeyframeStore()
+    mem.put(_event(2, img, None, np.array([[3.0, 4.0]]), np.array([1.0])))
+    mem.replace_points(2, new_uv, new_z)
+    mem.replace_points(9, new_uv, new_z)  # never stored: nothing to replace
+    got = mem.get(2)
+    assert np.array_equal(got.points_uv, new_uv) and np.array_equal(got.points_depth, new_z) and mem.get(9) is None
+    with MapWriter(tmp_path / "map.db") as w:
+        store = MapKeyframeStore(w)
+        store.put(_event(2, img, None, np.array([[3.0, 4.0], [5.0, 6.0]]), np.array([1.0, 2.0])))
+        store.replace_points(2, new_uv, new_z)
+        got = store.get(2)
+        assert np.array_equal(got.points_uv, new_uv) and np.array_equal(got.points_depth, new_z)
+    r = MapReader(tmp_path / "map.db")
+    uv, z = r.points(2)
+    assert np.array_equal(z, new_z)  # the map keeps the replaced points only
+    r.close()
+
+
+def test_a_keyframe_leaving_the_cache_stores_its_refined_structure():
+    """A monocular keyframe's structure refined after it was stored (the local BA rescales it while the keyframe is
+    cached) is what a revisit reads back, and its median depth is what ``info`` keeps."""
+    from dm_vo.geometry.scale import SparseDepth
+    from dm_vo.tracking.config import FrontendConfig
+    from dm_vo.tracking.keyframes import KeyframeMemory
+
+    img = _image()
+    store = MemoryKeyframeStore()
+    mem = KeyframeMemory(FrontendConfig(recent_keyframes=1), store, lambda image: None)
+    mem.mono = True
+    kfs = []
+    for i in range(3):
+        ev = _event(i, img, None, np.array([[10.0 + i, 20.0]]), np.array([2.0]))
+        kf = mem.new(ev.frame, None, 0)
+        kf.sparse, kf.median_depth = SparseDepth(ev.points_uv, ev.points_depth), 2.0
+        mem.remember(kf)
+        store.put(ev)
+        mem.make_current(kf)
+        kfs.append(kf)
+        if i == 0:  # refined after it was stored: depth x 1.5
+            kf.sparse, kf.median_depth = SparseDepth(ev.points_uv, ev.points_depth * 1.5), 3.0
+    assert 0 not in mem.cache  # the cache keeps recent_keyframes + 1 = 2
+    assert store.get(0).points_depth.tolist() == [3.0] and mem.info[0].median_depth == 3.0
+    assert store.get(1).points_depth.tolist() == [2.0]  # still cached: unchanged
+    assert mem.load(0).sparse.z.tolist() == [3.0]

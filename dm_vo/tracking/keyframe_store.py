@@ -31,7 +31,9 @@ class StoredKeyframe:
 
 class KeyframeStore(Protocol):
     """``put`` is called with every new keyframe (after the frame that made it); ``get`` may return None (then
-    the keyframe is not a relocalization candidate)."""
+    the keyframe is not a relocalization candidate). A store may also have ``replace_points(kf_id, uv, depth)``: the
+    frontend then gives a monocular keyframe its sparse points as they are when it leaves the tracking cache (the
+    local BA refines and rescales them while it is there; both stores here have it)."""
 
     def put(self, event: KeyframeEvent) -> None: ...
 
@@ -55,6 +57,11 @@ class MemoryKeyframeStore:
             return
         depth = None if event.depth is None else encode_depth_png(event.depth)
         self._data[int(event.kf_id)] = (jpg.tobytes(), depth, event.points_uv, event.points_depth)
+
+    def replace_points(self, kf_id: int, uv: np.ndarray, depth: np.ndarray) -> None:
+        entry = self._data.get(int(kf_id))
+        if entry is not None:
+            self._data[int(kf_id)] = (entry[0], entry[1], np.asarray(uv, np.float64), np.asarray(depth, np.float64))
 
     def get(self, kf_id: int) -> StoredKeyframe | None:
         entry = self._data.get(int(kf_id))
@@ -87,6 +94,10 @@ class MapKeyframeStore:
                                      f.name)
             if event.points_uv is not None and len(event.points_uv):
                 self.writer.add_points(event.kf_id, event.points_uv, event.points_depth)
+
+    def replace_points(self, kf_id: int, uv: np.ndarray, depth: np.ndarray) -> None:
+        with self.timings.timed("map"):
+            self.writer.replace_points(kf_id, uv, depth)
 
     def get(self, kf_id: int) -> StoredKeyframe | None:
         with self.timings.timed("map"):

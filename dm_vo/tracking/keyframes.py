@@ -120,8 +120,20 @@ class KeyframeMemory:
             keep.add(self.prev_segment_kf.id)
         for kid in list(self.cache):
             if kid not in keep:
-                del self.cache[kid]
+                self._retire(self.cache.pop(kid))
         self.order = [k for k in self.order if k in keep]
+
+    def _retire(self, kf: Keyframe) -> None:
+        """``kf`` leaves the tracking cache: its sparse structure as the local BA left it (refined and rescaled
+        since the keyframe was stored) goes to the store and its median depth to ``info``, so a revisit or a
+        relocalization reads back the structure its pose was refined with, not the one it was made with."""
+        if kf.sparse is None or kf.depth is not None:
+            return
+        if kf.id in self.info:
+            self.info[kf.id].median_depth = kf.median_depth
+        replace = getattr(self.store, "replace_points", None)  # optional in a user's store
+        if replace is not None and len(kf.sparse.z):
+            replace(kf.id, kf.sparse.uv, kf.sparse.z)
 
     def recent(self, newest: int | None = None) -> list[Keyframe]:
         """Cached keyframes, oldest first (the last ``newest`` of the order, when given)."""
