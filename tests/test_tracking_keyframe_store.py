@@ -1,11 +1,15 @@
 """Keyframe stores (dm_vo.tracking.keyframe_store): the in-memory one round-trips image, depth and points; the
-map.db one writes every keyframe event into the map being written and reads it back."""
+map.db one writes every keyframe event into the map being written and reads it back; both take a keyframe's refined
+points when it leaves the tracking cache (dm_vo.tracking.keyframes.KeyframeMemory)."""
 
 from __future__ import annotations
 
 import numpy as np
 
+from dm_vo.geometry.scale import SparseDepth
 from dm_vo.mapdb import MapReader, MapWriter
+from dm_vo.tracking.config import FrontendConfig
+from dm_vo.tracking.keyframes import KeyframeMemory
 from dm_vo.tracking.keyframe_store import MapKeyframeStore, MemoryKeyframeStore
 from dm_vo.tracking.results import KeyframeEvent
 from dm_vo.tracking.timing import Timings
@@ -81,22 +85,17 @@ def test_replace_points_in_both_stores(tmp_path):
         assert np.array_equal(got.points_uv, new_uv) and np.array_equal(got.points_depth, new_z)
     r = MapReader(tmp_path / "map.db")
     uv, z = r.points(2)
-    assert np.array_equal(z, new_z)  # the map keeps the replaced points only
+    assert np.array_equal(uv, new_uv) and np.array_equal(z, new_z)  # the map keeps the replaced points only
     r.close()
 
 
 def test_a_keyframe_leaving_the_cache_stores_its_refined_structure():
     """A monocular keyframe's structure refined after it was stored (the local BA rescales it while the keyframe is
     cached) is what a revisit reads back, and its median depth is what ``info`` keeps."""
-    from dm_vo.geometry.scale import SparseDepth
-    from dm_vo.tracking.config import FrontendConfig
-    from dm_vo.tracking.keyframes import KeyframeMemory
-
     img = _image()
     store = MemoryKeyframeStore()
     mem = KeyframeMemory(FrontendConfig(recent_keyframes=1), store, lambda image: None)
     mem.mono = True
-    kfs = []
     for i in range(3):
         ev = _event(i, img, None, np.array([[10.0 + i, 20.0]]), np.array([2.0]))
         kf = mem.new(ev.frame, None, 0)
@@ -104,7 +103,6 @@ def test_a_keyframe_leaving_the_cache_stores_its_refined_structure():
         mem.remember(kf)
         store.put(ev)
         mem.make_current(kf)
-        kfs.append(kf)
         if i == 0:  # refined after it was stored: depth x 1.5
             kf.sparse, kf.median_depth = SparseDepth(ev.points_uv, ev.points_depth * 1.5), 3.0
     assert 0 not in mem.cache  # the cache keeps recent_keyframes + 1 = 2
