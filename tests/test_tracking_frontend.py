@@ -299,6 +299,28 @@ def test_monocular_keyframes_reach_the_loop_detector_with_their_points(frames):
         assert np.array_equal(uv, e.points_uv) and np.array_equal(z, e.points_depth) and e.depth is None
 
 
+def test_a_monocular_run_stores_every_keyframes_structure_as_refined(frames):
+    """With the local BA refining monocular structure, the store ends with each keyframe's points as they left the
+    tracking cache, including the keyframes still cached when the run ends."""
+    from dm_vo.local_ba import LocalBAConfig
+    from dm_vo.tracking.keyframe_store import MemoryKeyframeStore
+
+    store = MemoryKeyframeStore()
+    fe = Frontend(create_matcher("sift"), FrontendConfig(use_depth=False, kf_translation_ratio=0.05),
+                  keyframe_store=store, local_ba=LocalBAConfig())  # keyframes close enough for a BA to refine
+    events = []
+    for f in frames:
+        events.extend(fe.process(f).keyframes)
+    cached = dict(fe.keyframes.cache)
+    refined = [k for k, kf in cached.items()
+               if not np.array_equal(kf.sparse.z, next(e.points_depth for e in events if e.kf_id == k))]
+    assert fe.local_ba is not None and refined  # the BA changed a cached keyframe's structure after it was stored
+    fe.finish()
+    for k, kf in cached.items():
+        got = store.get(k)
+        assert np.array_equal(got.points_uv, kf.sparse.uv) and np.array_equal(got.points_depth, kf.sparse.z)
+
+
 @pytest.mark.parametrize("use_depth", [False, True])
 def test_a_frame_no_keyframe_tracks_is_tracked_against_the_frame_before(frames, use_depth, monkeypatch):
     """The keyframe out of reach (forced here for one frame): the tracked frame before becomes a keyframe and the

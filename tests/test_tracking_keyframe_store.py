@@ -109,3 +109,7 @@ def test_a_keyframe_leaving_the_cache_stores_its_refined_structure():
     assert store.get(0).points_depth.tolist() == [3.0] and mem.info[0].median_depth == 3.0
     assert store.get(1).points_depth.tolist() == [2.0]  # still cached: unchanged
     assert mem.load(0).sparse.z.tolist() == [3.0]
+    mem.cache[1].sparse = SparseDepth(np.array([[11.0, 20.0]]), np.array([2.5]))
+    mem.flush()  # the end of a run: the cached keyframes' structure as it is now, the cache unchanged
+    assert store.get(1).points_depth.tolist() == [2.5] and store.get(2).points_depth.tolist() == [2.0]
+    assert sorted(mem.cache) == [1, 2]

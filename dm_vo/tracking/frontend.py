@@ -334,7 +334,9 @@ class Frontend:
 
     # ----- end of sequence -----------------------------------------------------------------------------
     def finish(self) -> FrontendReport:
-        """Final batch optimisation; every tracked frame's pose = its keyframe's optimised pose @ T_kc."""
+        """Final batch optimisation; every tracked frame's pose = its keyframe's optimised pose @ T_kc. The cached
+        keyframes' refined structure goes to the keyframe store first."""
+        self.keyframes.flush()
         with self.timings.timed("graph"):
             kf_poses = self.graph.optimize()
         recs = self._records.rows()

@@ -123,6 +123,12 @@ class KeyframeMemory:
                 self._retire(self.cache.pop(kid))
         self.order = [k for k in self.order if k in keep]
 
+    def flush(self) -> None:
+        """The end of a run: every cached keyframe's structure goes to the store as it is now (``_retire``), so the
+        map keeps the refined points of the last keyframes too; the cache stays as it was."""
+        for kf in self.cache.values():
+            self._retire(kf)
+
     def _retire(self, kf: Keyframe) -> None:
         """``kf`` leaves the tracking cache: its sparse structure as the local BA left it (refined and rescaled
         since the keyframe was stored) goes to the store and its median depth to ``info``, so a revisit or a
