@@ -104,6 +104,7 @@ def _print_stats(title: str, info: dict, stats: dict) -> None:
 
 def _cmd_traj(args) -> int:
     from dm_vo.atomic import write_text_atomic
+    from dm_vo.eval.motion_scale import motion_ratios, stationary_rmse
     from dm_vo.eval.trajectory_metrics import evaluate_ape, evaluate_rpe
     from dm_vo.output_guard import check_output, update_marker
 
@@ -122,11 +123,21 @@ def _cmd_traj(args) -> int:
                  f"{'all' if args.all_pairs else 'consecutive'} pairs ({args.align} alignment)")
     payload = {"title": title, "gt": args.gt, "est": args.est, "gt_format": gfmt, "est_format": efmt,
                "info": res.info, "stats": res.stats, "scale": res.scale, "alignment": res.alignment.tolist()}
+    extra = {"pairs": len(res.errors), "scale": f"{res.scale:.6f}"}
+    if args.metric == "ape" and args.relation == "trans":
+        # What the RMSE alone hides (dm_vo.eval.motion_scale): standing still, and the motion ratio per window.
+        payload["rmse_standing_still"] = stationary_rmse(res.ref.positions)
+        payload["motion_ratio"] = motion_ratios(res.ref.positions, res.est.positions).summary()
+        m = payload["motion_ratio"]
+        extra["standing still"] = f"{payload['rmse_standing_still']:.6f}"
+        if m["windows"]:
+            extra["motion ratio"] = (f"{m['median']:.3f} (median, p10 {m['p10']:.3f}, p90 {m['p90']:.3f}, "
+                                     f"{m['windows']} windows of {m['window_frames']} poses)")
     _warn_dropped(res.info.get("dropped_nonfinite") or {}, args.gt, args.est)
     if args.json:
         print(json.dumps(payload, indent=2))
     else:
-        _print_stats(title, {"pairs": len(res.errors), "scale": f"{res.scale:.6f}"}, res.stats)
+        _print_stats(title, extra, res.stats)
     if args.out:
         from dm_vo.viz.plots import plot_error_over_time, plot_trajectories
 

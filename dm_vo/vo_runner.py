@@ -34,6 +34,7 @@ import numpy as np
 from dm_vo.atomic import atomic_dir
 from dm_vo.config_merge import NON_NEGATIVE, between, merge_config, read_yaml_mapping
 from dm_vo.errors import DmVoError
+from dm_vo.eval.motion_scale import motion_ratios, scale_warning, stationary_rmse
 from dm_vo.frame_checks import DEFAULT_MAX_IMAGE_SIDE, FrameSizeGuard
 from dm_vo.geometry.pnp import PnPConfig
 from dm_vo.geometry.transforms import invert_pose
@@ -136,6 +137,10 @@ def _ate(traj: VOTrajectory, mono: bool) -> dict | None:
     out = {"alignment": mode, "pairs": len(have), "path_length_m": path_len, "scale": float(res.scale),
            **{k: res.stats[k] for k in ("rmse", "mean", "median", "max")}}
     out["rmse_percent_of_path"] = 100.0 * out["rmse"] / path_len if path_len > 0 else None
+    # What the RMSE alone hides: the ATE of standing still, and the motion ratio over 30-frame windows (a map
+    # scale that collapsed part-way scores near the first with a median ratio far below 1).
+    out["rmse_standing_still"] = stationary_rmse(ref.positions)
+    out["motion_ratio"] = motion_ratios(res.ref.positions, res.est.positions).summary()
     out["_alignment_matrix"] = res.alignment
     return out
 
@@ -395,6 +400,10 @@ def _write_results(tmp: Path, where: str, report: FrontendReport, rec: RerunLogg
     write_tum(tmp / "trajectory.tum", Trajectory(traj.timestamps, traj.poses))
     write_tum(tmp / "keyframes.tum", Trajectory(traj.kf_timestamps, traj.kf_poses))
     ate, gt_vo = _evaluate(traj, report.mono, warnings)
+    if ate is not None:
+        drift = scale_warning(ate["motion_ratio"], ate["rmse"], ate["rmse_standing_still"])
+        if drift:
+            warnings.append(drift)
     if ate is not None and traj.unsmoothed_poses is not None:  # the same frames before the motion prior
         before = _ate(dataclasses.replace(traj, poses=traj.unsmoothed_poses), report.mono)
         ate["rmse_unsmoothed"] = before["rmse"] if before is not None else None

@@ -36,6 +36,9 @@ def test_eval_ate_and_outputs(tmp_path, capsys):
     assert res["info"]["pairs"] == 60
     assert res["stats"]["rmse"] == pytest.approx(0.02 * np.sqrt(3), rel=0.3)
     assert (out / "trajectories.png").stat().st_size > 1000 and (out / "ape_over_time.png").is_file()
+    # what the RMSE alone hides: standing still, and the estimate's motion against the reference's per window
+    assert "standing still=" in text and "motion ratio=" in text
+    assert res["rmse_standing_still"] > 0.2 and res["motion_ratio"]["median"] == pytest.approx(1.0, abs=0.2)
     # without alignment the 5 m offset dominates
     assert main(["eval", "ate", str(d / "gt.tum"), str(d / "est.tum"), "--align", "none", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["stats"]["rmse"] > 4.9

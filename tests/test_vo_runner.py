@@ -38,6 +38,8 @@ def test_outputs_rgbd(frames, tmp_path):
     assert summary["mode"] == "rgbd" and summary["matcher"] == "sift" and summary["fps"] > 0
     assert summary["matcher_choice"] == {"requested": "sift", "matcher": "sift", "reason": "asked for", "options": {}}
     assert summary["ate"]["alignment"] == "se3" and summary["ate"]["rmse"] < 0.01
+    assert summary["ate"]["rmse_standing_still"] > 10 * summary["ate"]["rmse"]
+    assert summary["ate"]["motion_ratio"] == {"windows": 0, "window_frames": 30}  # 20 frames: no 30-frame window
     assert set(summary["seconds"]) >= {"decode", "matcher", "geometry", "graph", "total"}
     with MapReader(out / "map.db") as m:
         assert len(m) == s["keyframes"] and m.meta["pose_source"] == "vo"

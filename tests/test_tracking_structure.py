@@ -1,0 +1,64 @@
+"""A new sparse keyframe's structure (dm_vo.tracking.structure): triangulated against its reference at the relative
+pose's scale, and with ``structure_from_reference`` kept at the scale of the points the reference already knows."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dm_vo.geometry.scale import SparseDepth
+from dm_vo.geometry.transforms import invert_pose, make_pose
+from dm_vo.geometry.two_view import TwoViewConfig, TwoViewResult
+from dm_vo.matchers.base import Matches
+from dm_vo.tracking.config import FrontendConfig
+from dm_vo.tracking.keyframes import Keyframe
+from dm_vo.tracking.relative_pose import Relative
+from dm_vo.tracking.structure import sparse_structure
+from dm_vo.types import Frame, Intrinsics
+
+K = Intrinsics(300.0, 300.0, 159.5, 119.5, 320, 240)
+
+
+def _pixels(X: np.ndarray) -> np.ndarray:
+    return np.column_stack((K.fx * X[:, 0] / X[:, 2] + K.cx, K.fy * X[:, 1] / X[:, 2] + K.cy))
+
+
+def _case(t_scale: float):
+    """Points 2-4 m in front of the reference, the new camera 0.3 m to the side; the reference knows the true depth
+    of every other point; the relative pose's translation is ``t_scale`` times the true one."""
+    rng = np.random.default_rng(0)
+    u, v = np.meshgrid(np.arange(20.0, 300.0, 20.0), np.arange(20.0, 220.0, 20.0))  # pixels 20 px apart
+    z = rng.uniform(2, 4, u.size)
+    X = np.column_stack(((u.ravel() - K.cx) / K.fx * z, (v.ravel() - K.cy) / K.fy * z, z))
+    T_true = make_pose(np.eye(3), [0.3, 0.0, 0.05])  # new camera in the reference's frame
+    Xc = X @ invert_pose(T_true)[:3, :3].T + invert_pose(T_true)[:3, 3]
+    k0, k1 = _pixels(X), _pixels(Xc)
+    known = np.arange(len(X)) % 2 == 0
+    img = np.zeros((K.height, K.width), np.uint8)
+    ref = Keyframe(0, 0, 0.0, Frame(0, 0.0, img, K), None, 0, sparse=SparseDepth(k0[known], X[known, 2]))
+    m = Matches(k0.astype(np.float32), k1.astype(np.float32), np.ones(len(X), np.float32))
+    inl = np.ones(len(X), bool)
+    T_kc = make_pose(np.eye(3), t_scale * T_true[:3, 3])
+    rel = Relative(T_kc, len(X), 0.1, TwoViewResult(True, inliers=inl, model="essential"), m, inl, "pnp")
+    # What a consistent structure is: the true points of the reference frame seen from the pose as estimated.
+    T_ck = invert_pose(T_kc)
+    expected = (X @ T_ck[:3, :3].T + T_ck[:3, 3])[:, 2]
+    return ref, Frame(1, 0.1, img, K), rel, k1, known, expected
+
+
+@pytest.mark.parametrize("t_scale", [1.0, 0.8])
+def test_new_points_take_the_scale_of_the_points_the_reference_knows(t_scale):
+    ref, frame, rel, k1, known, expected = _case(t_scale)
+    on = FrontendConfig(structure_from_reference=True)
+    uv, z = sparse_structure(ref, frame, rel, on, TwoViewConfig(), K.fx)
+    assert len(z) == len(k1)
+    order = np.lexsort((k1[:, 1], k1[:, 0]))
+    got = z[np.lexsort((uv[:, 1], uv[:, 0]))]
+    np.testing.assert_allclose(got, expected[order], rtol=0.01)  # known and new points alike
+    uv_off, z_off = sparse_structure(ref, frame, rel, FrontendConfig(), TwoViewConfig(), K.fx)
+    off = z_off[np.lexsort((uv_off[:, 1], uv_off[:, 0]))]
+    err_off = np.abs(off / expected[order] - 1)
+    if t_scale == 1.0:
+        assert err_off.max() < 0.01  # a consistent pose: both the same
+    else:
+        assert np.median(err_off) > 0.1  # triangulated at the pose's (wrong) scale
