@@ -1,5 +1,5 @@
 """A new sparse keyframe's structure (dm_vo.tracking.structure): triangulated against its reference at the relative
-pose's scale, and with ``structure_from_reference`` kept at the scale of the points the reference already knows."""
+pose's scale, the reference's known points carried over only where the rays are too parallel."""
 
 from __future__ import annotations
 
@@ -47,18 +47,14 @@ def _case(t_scale: float):
 
 
 @pytest.mark.parametrize("t_scale", [1.0, 0.8])
-def test_new_points_take_the_scale_of_the_points_the_reference_knows(t_scale):
-    ref, frame, rel, k1, known, expected = _case(t_scale)
-    on = FrontendConfig(structure_from_reference=True)
-    uv, z = sparse_structure(ref, frame, rel, on, TwoViewConfig(), K.fx)
+def test_new_points_are_triangulated_at_the_relative_poses_scale(t_scale):
+    """A consistent pose gives the true structure; with a translation 20 % short the points are triangulated at that
+    scale (the structure follows the pose, not the depth the reference already knew for half of them)."""
+    ref, frame, rel, k1, _, expected = _case(t_scale)
+    uv, z = sparse_structure(ref, frame, rel, FrontendConfig(), TwoViewConfig(), K.fx)
     assert len(z) == len(k1)
-    order = np.lexsort((k1[:, 1], k1[:, 0]))
-    got = z[np.lexsort((uv[:, 1], uv[:, 0]))]
-    np.testing.assert_allclose(got, expected[order], rtol=0.01)  # known and new points alike
-    uv_off, z_off = sparse_structure(ref, frame, rel, FrontendConfig(), TwoViewConfig(), K.fx)
-    off = z_off[np.lexsort((uv_off[:, 1], uv_off[:, 0]))]
-    err_off = np.abs(off / expected[order] - 1)
+    got = z[np.lexsort((uv[:, 1], uv[:, 0]))] / expected[np.lexsort((k1[:, 1], k1[:, 0]))]
     if t_scale == 1.0:
-        assert err_off.max() < 0.01  # a consistent pose: both the same
+        np.testing.assert_allclose(got, 1.0, rtol=0.01)
     else:
-        assert np.median(err_off) > 0.1  # triangulated at the pose's (wrong) scale
+        assert np.median(np.abs(got - 1)) > 0.1

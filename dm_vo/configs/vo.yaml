@@ -21,9 +21,6 @@
 #   a loop factor, so a revisited path adds no keyframes (needs relocalize). spread_corrections (monocular | all |
 #   off): the frames between two keyframes take the share of the later keyframe's final correction (local BA,
 #   pose graph) their time gives them, so the trajectory does not step at keyframes (docs/vo.md).
-#   structure_from_reference (off): a new sparse keyframe keeps its reference's depth for the points the reference
-#   knows and scales its newly triangulated ones by their median known / triangulated ratio (at least
-#   structure_scale_points points), against the near bias of small-baseline triangulation (docs/vo.md, session 25).
 # two_view: essential matrix (method prosac|magsac|ransac on confidence-sorted matches, threshold in pixels,
 #   confidence-weighted refinement, rotation/planar degeneracy thresholds).
 # pnp: PnP RANSAC + LM against the keyframe's depth or triangulated points.
@@ -58,8 +55,6 @@ frontend:
   mono_init_max_frames: 60
   mono_init_baseline: 1.0
   mono_min_tri_angle_deg: 0.7
-  structure_from_reference: false
-  structure_scale_points: 8
   mono_ratio_parallax_deg: 180.0
   assoc_radius_px: 1.5
   spread_corrections: monocular

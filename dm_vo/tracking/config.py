@@ -33,11 +33,6 @@ class FrontendConfig:
     mono_init_max_frames: int = 60  # restart initialisation from the current frame after this many tries
     mono_init_baseline: float = 1.0  # map units of the first keyframe baseline
     mono_min_tri_angle_deg: float = 0.7
-    # a new sparse keyframe's points that its reference already knows keep the reference's depth, and its newly
-    # triangulated ones are scaled by the median known / triangulated depth ratio of the points both have
-    # (triangulation at small baselines is biased towards near points; unchecked, the map scale shrinks)
-    structure_from_reference: bool = False
-    structure_scale_points: int = 8  # ... that ratio needs this many points (fewer: the triangulated ones stay)
     mono_ratio_parallax_deg: float = 180.0  # above: E direction + depth-ratio scale instead of PnP (180: PnP first)
     assoc_radius_px: float = 1.5  # sparse depth lookup radius (detector-free matchers move keypoints)
     # frames between two keyframes take the share of the later keyframe's correction their time gives them
@@ -66,7 +61,6 @@ class FrontendConfig:
         "blur_ratio": FRACTION, "depth_min": NON_NEGATIVE, "depth_max": POSITIVE, "min_depth_fraction": FRACTION,
         "mono_init_parallax_deg": POSITIVE,
         "mono_init_max_frames": at_least(1), "mono_init_baseline": POSITIVE, "mono_min_tri_angle_deg": NON_NEGATIVE,
-        "structure_scale_points": at_least(3),
         "mono_ratio_parallax_deg": between(0, 180), "assoc_radius_px": NON_NEGATIVE,
         "min_structure_points": NON_NEGATIVE, "scale_seed_points": at_least(1), "direct_pnp_reproj_px": POSITIVE,
         "reloc_candidates": at_least(1), "reloc_min_inliers": at_least(1), "reloc_min_inlier_ratio": FRACTION,

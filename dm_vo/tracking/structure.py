@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from dm_vo.geometry.scale import backproject, scale_from_known_depth
+from dm_vo.geometry.scale import backproject
 from dm_vo.geometry.transforms import invert_pose
 from dm_vo.geometry.triangulate import triangulate
 from dm_vo.geometry.two_view import TwoViewConfig, normalize_points
@@ -18,9 +18,7 @@ from dm_vo.types import Frame
 def sparse_structure(ref: Keyframe, frame: Frame, rel: Relative, cfg: FrontendConfig, two_view: TwoViewConfig,
                      focal: float) -> tuple[np.ndarray, np.ndarray]:
     """Points ``(uv [P,2], z [P])`` of ``frame`` for a new keyframe: triangulated against ``ref`` (scale from
-    ``rel``), plus ``ref``'s known points carried over where the rays are too parallel to triangulate. With
-    ``structure_from_reference`` every point ``ref`` knows is carried over and the triangulated ones are scaled to
-    ``ref``'s structure (median known / triangulated depth of the points both have)."""
+    ``rel``), plus ``ref``'s known points carried over where the rays are too parallel to triangulate."""
     m, tv = rel.matches, rel.two_view
     sel = tv.inliers
     k0, k1 = m.kpts0[sel], m.kpts1[sel]
@@ -31,14 +29,7 @@ def sparse_structure(ref: Keyframe, frame: Frame, rel: Relative, cfg: FrontendCo
     thr = 2.0 * two_view.threshold_px / focal
     X, ok = triangulate(R, t, x0, x1, cfg.mono_min_tri_angle_deg, max_reproj=thr)
     z_known = structure_depth(ref, k0, cfg)
-    known = z_known > 0
-    carry = ~ok & known
-    if cfg.structure_from_reference:
-        both = ok & known
-        s, _, _ = scale_from_known_depth(z_known[both], X[both, 2], min_points=cfg.structure_scale_points)
-        if np.isfinite(s):
-            X[ok & ~known] *= s
-        carry = known
+    carry = ~ok & (z_known > 0)
     X[carry] = backproject(x0[carry], z_known[carry])
     use = ok | carry
     Xc = X[use] @ R.T + t
