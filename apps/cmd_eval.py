@@ -104,7 +104,7 @@ def _print_stats(title: str, info: dict, stats: dict) -> None:
 
 def _cmd_traj(args) -> int:
     from dm_vo.atomic import write_text_atomic
-    from dm_vo.eval.motion_scale import motion_ratios, stationary_rmse
+    from dm_vo.eval.motion_scale import scale_report
     from dm_vo.eval.trajectory_metrics import evaluate_ape, evaluate_rpe
     from dm_vo.output_guard import check_output, update_marker
 
@@ -126,8 +126,7 @@ def _cmd_traj(args) -> int:
     extra = {"pairs": len(res.errors), "scale": f"{res.scale:.6f}"}
     if args.metric == "ape" and args.relation == "trans":
         # What the RMSE alone hides (dm_vo.eval.motion_scale): standing still, and the motion ratio per window.
-        payload["rmse_standing_still"] = stationary_rmse(res.ref.positions)
-        payload["motion_ratio"] = motion_ratios(res.ref.positions, res.est.positions).summary()
+        payload.update(scale_report(res.ref.positions, res.est.positions))
         m = payload["motion_ratio"]
         extra["standing still"] = f"{payload['rmse_standing_still']:.6f}"
         if m["windows"]:

@@ -34,7 +34,7 @@ import numpy as np
 from dm_vo.atomic import atomic_dir
 from dm_vo.config_merge import NON_NEGATIVE, between, merge_config, read_yaml_mapping
 from dm_vo.errors import DmVoError
-from dm_vo.eval.motion_scale import motion_ratios, scale_warning, stationary_rmse
+from dm_vo.eval.motion_scale import scale_report, scale_warning
 from dm_vo.frame_checks import DEFAULT_MAX_IMAGE_SIDE, FrameSizeGuard
 from dm_vo.geometry.pnp import PnPConfig
 from dm_vo.geometry.transforms import invert_pose
@@ -139,8 +139,7 @@ def _ate(traj: VOTrajectory, mono: bool) -> dict | None:
     out["rmse_percent_of_path"] = 100.0 * out["rmse"] / path_len if path_len > 0 else None
     # What the RMSE alone hides: the ATE of standing still, and the motion ratio over 30-frame windows (a map
     # scale that collapsed part-way scores near the first with a median ratio far below 1).
-    out["rmse_standing_still"] = stationary_rmse(ref.positions)
-    out["motion_ratio"] = motion_ratios(res.ref.positions, res.est.positions).summary()
+    out.update(scale_report(res.ref.positions, res.est.positions))
     out["_alignment_matrix"] = res.alignment
     return out
 

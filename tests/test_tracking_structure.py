@@ -43,14 +43,14 @@ def _case(t_scale: float):
     # What a consistent structure is: the true points of the reference frame seen from the pose as estimated.
     T_ck = invert_pose(T_kc)
     expected = (X @ T_ck[:3, :3].T + T_ck[:3, 3])[:, 2]
-    return ref, Frame(1, 0.1, img, K), rel, k1, known, expected
+    return ref, Frame(1, 0.1, img, K), rel, k1, expected
 
 
 @pytest.mark.parametrize("t_scale", [1.0, 0.8])
 def test_new_points_are_triangulated_at_the_relative_poses_scale(t_scale):
     """A consistent pose gives the true structure; with a translation 20 % short the points are triangulated at that
     scale (the structure follows the pose, not the depth the reference already knew for half of them)."""
-    ref, frame, rel, k1, _, expected = _case(t_scale)
+    ref, frame, rel, k1, expected = _case(t_scale)
     uv, z = sparse_structure(ref, frame, rel, FrontendConfig(), TwoViewConfig(), K.fx)
     assert len(z) == len(k1)
     got = z[np.lexsort((uv[:, 1], uv[:, 0]))] / expected[np.lexsort((k1[:, 1], k1[:, 0]))]

@@ -28,7 +28,6 @@ class MotionRatios:
 
     ratios: np.ndarray  # [W]
     window_frames: int
-    min_displacement: float
 
     def summary(self) -> dict:
         r = self.ratios
@@ -56,7 +55,14 @@ def motion_ratios(ref_positions: np.ndarray, est_positions: np.ndarray, window_f
         lg = float(np.linalg.norm(G[s + w] - G[s]))
         if lg >= min_displacement:
             out.append(float(np.linalg.norm(P[s + w] - P[s])) / lg)
-    return MotionRatios(np.array(out), w, float(min_displacement))
+    return MotionRatios(np.array(out), w)
+
+
+def scale_report(ref_positions: np.ndarray, est_positions: np.ndarray) -> dict:
+    """``rmse_standing_still`` and the ``motion_ratio`` summary of an aligned estimate, as ``summary.json`` and
+    ``dm-vo eval ate`` report them."""
+    return {"rmse_standing_still": stationary_rmse(ref_positions),
+            "motion_ratio": motion_ratios(ref_positions, est_positions).summary()}
 
 
 def scale_warning(ratios: dict, rmse: float, standing_still: float) -> str | None:
