@@ -22,7 +22,9 @@ keyframes), makes one landmark per track and solves, with Levenberg-Marquardt:
 
 Landmarks start (``dm_vo.local_ba_landmarks``) from depth (an observation with valid depth, back-projected with the
 current pose) or from two-view triangulation (``dm_vo.geometry.triangulate``) with the current poses: of a few such
-candidates per track, the one that most observations agree with. Observations reprojecting worse than
+candidates per track, the one that most observations agree with (depth first on a tie). With ``structure_init``
+(monocular keyframes) the landmarks found that way start from the observing keyframes' sparse structure where it
+agrees as well, the depth the frontend tracks with. Observations reprojecting worse than
 ``init_gate_px`` at the start are left out (gross outliers: a robust kernel only bounds their pull); after each solve
 the gate is tightened (/``gate_shrink``, down to ``outlier_px``) against the solution and the window is solved again
 from it, the kernel width shrinking with the gate (``kernel_k`` x gate / ``outlier_px``: graduated, so a badly
@@ -41,7 +43,7 @@ import gtsam
 import numpy as np
 
 from dm_vo.geometry.rolling_shutter import is_rolling, rectify_points
-from dm_vo.geometry.scale import depth_at
+from dm_vo.geometry.scale import SparseDepth, depth_at
 from dm_vo.geometry.transforms import invert_pose
 from dm_vo.geometry.two_view import normalize_points
 from dm_vo.local_ba_config import LocalBAConfig
@@ -51,6 +53,7 @@ from dm_vo.tracks import build_tracks
 from dm_vo.types import CameraVelocity, Intrinsics
 
 VelocityOf = Callable[[], "CameraVelocity | None"]
+StructureOf = Callable[[], "SparseDepth | None"]
 
 
 @dataclass
@@ -118,16 +121,19 @@ class LocalBA:
         self._depth: dict[int, np.ndarray] = {}
         self._sigma_scale: dict[int, float] = {}
         self._velocity: dict[int, VelocityOf] = {}  # rolling-shutter keyframes: their velocity, read at each solve
+        self._structure: dict[int, StructureOf] = {}  # keyframes without depth: their sparse structure, read per solve
         self._pairs: list[tuple[int, int, np.ndarray, np.ndarray]] = []
         self._icp = KeyframeICP(self.cfg, depth_range, self._depth, self._intr)
         self.runs = 0
         self.last: LocalBAResult | None = None  # the latest solve (for figures and diagnostics)
 
     def add_keyframe(self, kf_id: int, intrinsics: Intrinsics, depth: np.ndarray | None = None,
-                     sigma_scale: float = 1.0, velocity: VelocityOf | None = None) -> None:
+                     sigma_scale: float = 1.0, velocity: VelocityOf | None = None,
+                     structure: StructureOf | None = None) -> None:
         """Register a new keyframe (its dense metric depth when the run has depth; ``sigma_scale`` multiplies the
         projection sigma of its observations; ``velocity()``: its camera velocity or None, read at every solve:
-        the frontend replaces it by a central difference once the next frame is tracked)."""
+        the frontend replaces it by a central difference once the next frame is tracked; ``structure()``: without
+        depth, its current sparse structure or None, also read at every solve)."""
         kf_id = int(kf_id)
         self._intr[kf_id] = intrinsics
         self._sigma_scale[kf_id] = float(sigma_scale)
@@ -137,6 +143,8 @@ class LocalBA:
             self._velocity[kf_id] = velocity
         if depth is not None:
             self._depth[kf_id] = depth
+        elif structure is not None:
+            self._structure[kf_id] = structure
         if kf_id not in self._order:
             self._order.append(kf_id)
 
@@ -157,7 +165,7 @@ class LocalBA:
         self._pairs = [p for p in self._pairs if p[0] in window or p[1] in window]
         used = window | {p[0] for p in self._pairs} | {p[1] for p in self._pairs}
         self._order = [k for k in self._order if k in window]
-        for d in (self._depth, self._intr, self._sigma_scale, self._velocity):
+        for d in (self._depth, self._intr, self._sigma_scale, self._velocity, self._structure):
             for k in [k for k in d if k not in used and k not in window]:
                 del d[k]
         self._icp.prune(used | window)
@@ -183,8 +191,14 @@ class LocalBA:
         sel = remap[trk] >= 0
         img, uv, trk = img[sel], uv[sel], remap[trk[sel]]
         xn, uvu, z = self._measurements(img, uv)
-        X, ok = init_landmarks(poses, img, xn, uvu, z, trk, int(keep_t.size), self._intr, self.cfg.init_gate_px,
-                               self.cfg.min_tri_angle_deg)
+        X, ok = init_landmarks(poses, img, xn, uvu, z, trk, int(keep_t.size), self._intr, cfg.init_gate_px,
+                               cfg.min_tri_angle_deg)
+        if cfg.structure_init and self._structure:
+            # The same landmarks, started where it can from the keyframes' own structure (the depth the frontend
+            # tracks with): a track too parallel to triangulate stays out, its depth would be free in the solve.
+            z_start = np.where(z > 0, z, self._structure_depth(img, uv))
+            X, _ = init_landmarks(poses, img, xn, uvu, z_start, trk, int(keep_t.size), self._intr, cfg.init_gate_px,
+                                  cfg.min_tri_angle_deg)
         good = ok[trk]
         img, uv, xn, uvu, z, trk = img[good], uv[good], xn[good], uvu[good], z[good], trk[good]
         if len(img) == 0:
@@ -316,6 +330,18 @@ class LocalBA:
     def icp_used(self) -> int:
         """Keyframe-pair ICPs trusted so far."""
         return self._icp.used
+
+    def _structure_depth(self, img: np.ndarray, uv: np.ndarray) -> np.ndarray:
+        """Per observation: the depth of its keyframe's own sparse structure there (keyframes without depth, map
+        units; 0 where the structure has no point within ``merge_px``)."""
+        zs = np.zeros(len(uv))
+        for i in np.unique(img):
+            get = self._structure.get(int(i))
+            sp = get() if get is not None else None
+            if sp is not None and len(sp):
+                s = img == i
+                zs[s] = sp.lookup(uv[s], self.cfg.merge_px)
+        return zs
 
     def _solve(self, poses, X, img, trk, uvu, xn, z, opt, fixed, use, scale=None, widen=1.0, icp=()):
         """Levenberg-Marquardt over the window; (poses, landmarks, observation mask) or (None, None, None).

@@ -50,6 +50,12 @@ class LocalBAConfig:
     icp_consistent_chi2: float = 16.8  # chi-square, 6 degrees of freedom, 99 %
     icp_edge_sigma_scale: float = 0.2  # ... and its sigmas shrink by this (the BA's pose then outweighs the pair's)
     min_tri_angle_deg: float = 1.0  # monocular landmark initialisation
+    # monocular: the landmarks start from the sparse structure of a keyframe that observes them (the depth the
+    # frontend tracks with) where it agrees with the observations as well as a triangulation with the current
+    # poses; tracks too parallel to triangulate still stay out (starting them too measured worse on fr1/rpy).
+    # Session 26, SIFT monocular: synthetic seed 3 10.96 -> 5.68 mm, TUM fr1 xyz 0-239 24.5 -> 23.0 mm, bundled
+    # sample 4.31 -> 4.07 mm, fr2 desk 3.04 -> 3.04 mm, fr1/rpy mean of six draws 42.9 -> 36.8 mm (docs/vo.md)
+    structure_init: bool = True
     init_gate_px: float = 15.0  # observations reprojecting worse than this at the start are left out
     outlier_px: float = 3.0  # the last gate: observations reprojecting worse than this are left out of the final solve
     gate_shrink: float = 2.5  # the gate is divided by this after each solve, down to outlier_px (one solve per step)

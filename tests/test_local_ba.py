@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from dm_vo.geometry.rolling_shutter import row_offsets
+from dm_vo.geometry.scale import SparseDepth
 from dm_vo.geometry.transforms import invert_pose, make_pose
 from dm_vo.local_ba import LocalBA, LocalBAConfig
 from dm_vo.types import CameraVelocity, Intrinsics
@@ -182,6 +183,62 @@ def test_monocular_gauge_and_scale_stay_fixed_without_context():
     scaled = {k: P if k < 2 else make_pose(P[:3, :3], c0 + 1.05 * (P[:3, 3] - c0)) for k, P in start.items()}
     res2 = make_ba(gt, X, depth=False, config=LocalBAConfig(window=N_KF)).optimize(scaled)
     assert max_err(res2, gt) < 1e-3
+
+
+def _window_with_structure(structure_init: bool, turn_only: bool = False, seed: int = 0):
+    """Monocular keyframes that each know their sparse structure (the true depth of their keypoints): the
+    two-plane window above, or (``turn_only``) six keyframes turning 1.7 deg apart about y with 1 mm between them,
+    whose rays are too parallel to triangulate any landmark at 1.5-3 m."""
+    rng = np.random.default_rng(seed)
+    if turn_only:
+        X = np.column_stack((rng.uniform(-2, 2, 600), rng.uniform(-1.5, 1.5, 600), rng.uniform(1.5, 3.0, 600)))
+        poses = [make_pose(cv2.Rodrigues(np.array([0.0, 0.03 * k, 0.0]))[0], [0.001 * k, 0.0, 0.0]) for k in range(6)]
+    else:
+        X, poses = scene(), gt_poses()
+    ba = LocalBA(LocalBAConfig(window=len(poses) - 2 if not turn_only else 6, structure_init=structure_init))
+    kps = []
+    for k, T_wc in enumerate(poses):
+        T = invert_pose(T_wc)
+        Xc = X @ T[:3, :3].T + T[:3, 3]
+        uv = np.column_stack((INTR.fx * Xc[:, 0] / Xc[:, 2] + INTR.cx, INTR.fy * Xc[:, 1] / Xc[:, 2] + INTR.cy))
+        vis = (uv[:, 0] > 2) & (uv[:, 0] < W - 3) & (uv[:, 1] > 2) & (uv[:, 1] < H - 3)
+        if not turn_only:
+            vis &= project(T_wc, X)[1]
+        kp = uv + rng.normal(0, 0.05, uv.shape)
+        ba.add_keyframe(k, INTR, None, structure=lambda sp=SparseDepth(kp[vis], Xc[vis, 2]): sp)
+        kps.append((kp, vis))
+        for a in (k - 1, k - 2, k - 3):
+            if a >= 0:
+                both = kps[a][1] & vis
+                ba.add_pair(a, k, kps[a][0][both], kp[both])
+    return ba, poses
+
+
+def test_monocular_landmarks_start_from_the_keyframe_structure_and_keep_their_tracks(monkeypatch):
+    """``structure_init``: the landmarks the window can triangulate start from the keyframes' own depth (the start
+    candidates see it), the same landmarks are solved to the same sub-millimetre poses, and a window turning on the
+    spot, whose tracks cannot be triangulated, still solves nothing (their depth would be free)."""
+    import dm_vo.local_ba as lba
+
+    seen: list[np.ndarray] = []
+    original = lba.init_landmarks
+
+    def spy(poses, img, xn, uvu, z, *args):
+        seen.append(z.copy())
+        return original(poses, img, xn, uvu, z, *args)
+
+    monkeypatch.setattr(lba, "init_landmarks", spy)
+    results = {}
+    for on in (False, True):
+        ba, gt = _window_with_structure(on)
+        seen.clear()
+        results[on] = ba.optimize(perturbed(gt))
+        assert [np.mean(z > 0) > 0.9 for z in seen] == ([False, True] if on else [False])
+    assert results[True].stats["landmarks"] == results[False].stats["landmarks"]
+    assert max_err(results[True], gt_poses()) < 1e-3
+    for on in (False, True):
+        ba, poses = _window_with_structure(on, turn_only=True)
+        assert ba.optimize({k: P for k, P in enumerate(poses)}) is None
 
 
 def _rolling_projection(T_wc: np.ndarray, X: np.ndarray, intr: Intrinsics, vel: CameraVelocity) -> np.ndarray:

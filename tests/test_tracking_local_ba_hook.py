@@ -1,5 +1,5 @@
-"""dm_vo.tracking.local_ba_hook: sparse keyframe structure replaced by the refined landmarks, and the frames
-tracked against it rescaled with it (monocular); RGB-D tracking frames fused with their depth ICP."""
+"""dm_vo.tracking.local_ba_hook: sparse keyframe structure handed to the window and replaced by the refined landmarks,
+and the frames tracked against it rescaled with it (monocular); RGB-D tracking frames fused with their depth ICP."""
 
 from __future__ import annotations
 
@@ -145,3 +145,29 @@ def test_exact_depth_of_a_single_plane_fuses_too():
         if on:
             assert fe.stats["icp_track_fused"] > 0.8 * fe.stats["local_map_tracked"] > 10
     assert ate[True] < 0.8 * ate[False]  # measured 0.47 -> 0.32 mm
+
+
+def test_monocular_keyframes_hand_their_current_structure_to_the_ba():
+    """With ``structure_init`` the window reads each monocular keyframe's sparse structure at every solve: most of
+    a solve's observations find their keyframe's depth there."""
+    from dm_vo.local_ba import LocalBA
+    from dm_vo.matchers import create_matcher
+    from dm_vo.synth.generate import generate_sequence
+    from dm_vo.tracking.frontend import Frontend, drive
+
+    frames = [replace(f, depth=None) for f in generate_sequence(30, size=(192, 144), seed=1, speed=1.0,
+                                                                 textures="procedural")]
+    fe = Frontend(create_matcher("sift", contrast_threshold=0.01), local_ba=LocalBAConfig(structure_init=True))
+    found: list[float] = []
+    original = LocalBA._structure_depth
+
+    def spy(self, img, uv):
+        zs = original(self, img, uv)
+        found.append(float(np.mean(zs > 0)))
+        return zs
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(LocalBA, "_structure_depth", spy)
+        drive(fe, frames)
+    assert fe.stats["local_ba_runs"] > 0 and len(found) >= fe.stats["local_ba_runs"]
+    assert np.median(found) > 0.5

@@ -147,7 +147,8 @@ loop_closure:
 #   entirely is {enabled: false, monocular: false, rgbd: false}. gate_shrink: the gate is divided
 #   by this after each solve (2.5: 15 -> 6 -> 3 px, three solves). rescale_frames: monocular, a keyframe whose
 #   sparse structure takes the refined landmarks rescales the frames already tracked against it by the same depth
-#   ratio.
+#   ratio. structure_init: monocular, the landmarks the window triangulates start from the sparse structure of a
+#   keyframe that observes them (the depth the frontend tracks with) where that agrees with the observations as well.
 #   blur_sigma_power: in RGB-D runs a blurred keyframe's projection sigma is sigma_px x (median / own sharpness) **
 #   this, at most blur_sigma_max (sharpness: variance of the Laplacian; median over the last 30 keyframes; 0 = off;
 #   monocular runs keep sigma_px, where it measured worse).
@@ -197,6 +198,7 @@ local_ba:
   icp_edge_sigma_scale: 0.2
   rolling_shutter: none
   min_tri_angle_deg: 1.0
+  structure_init: true
   init_gate_px: 15.0
   outlier_px: 3.0
   gate_shrink: 2.5

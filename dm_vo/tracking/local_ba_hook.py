@@ -73,7 +73,8 @@ class LocalBAHook:
         scale = self._blur.sigma_scale(kf.frame.image) if not self.mono else 1.0
         self.stats["blurred_keyframes"] += int(scale > 1.0)
         frame = kf.frame
-        self.ba.add_keyframe(kf.id, frame.intrinsics, kf.depth, scale, velocity=lambda: frame.velocity)
+        self.ba.add_keyframe(kf.id, frame.intrinsics, kf.depth, scale, velocity=lambda: frame.velocity,
+                             structure=lambda: kf.sparse)
 
     def add_edge(self, i: int, j: int, rel: Relative) -> None:
         """The edge's geometric inliers: PnP's, plus the essential matrix's (monocular PnP only sees matches that
