@@ -191,14 +191,11 @@ class LocalBA:
         sel = remap[trk] >= 0
         img, uv, trk = img[sel], uv[sel], remap[trk[sel]]
         xn, uvu, z = self._measurements(img, uv)
+        # With structure_init the same landmarks start where they can from the keyframes' own structure (the depth
+        # the frontend tracks with); a track too parallel to triangulate stays out, its depth would be free.
+        z_start = np.where(z > 0, z, self._structure_depth(img, uv)) if cfg.structure_init and self._structure else None
         X, ok = init_landmarks(poses, img, xn, uvu, z, trk, int(keep_t.size), self._intr, cfg.init_gate_px,
-                               cfg.min_tri_angle_deg)
-        if cfg.structure_init and self._structure:
-            # The same landmarks, started where it can from the keyframes' own structure (the depth the frontend
-            # tracks with): a track too parallel to triangulate stays out, its depth would be free in the solve.
-            z_start = np.where(z > 0, z, self._structure_depth(img, uv))
-            X, _ = init_landmarks(poses, img, xn, uvu, z_start, trk, int(keep_t.size), self._intr, cfg.init_gate_px,
-                                  cfg.min_tri_angle_deg)
+                               cfg.min_tri_angle_deg, z_start)
         good = ok[trk]
         img, uv, xn, uvu, z, trk = img[good], uv[good], xn[good], uvu[good], z[good], trk[good]
         if len(img) == 0:

@@ -29,15 +29,46 @@ def project(poses: dict[int, np.ndarray], X: np.ndarray, img: np.ndarray, intr: 
 
 def init_landmarks(poses: dict[int, np.ndarray], img: np.ndarray, xn: np.ndarray, uvu: np.ndarray, z: np.ndarray,
                    trk: np.ndarray, n: int, intr: dict[int, Intrinsics], init_gate_px: float,
-                   min_tri_angle_deg: float) -> tuple[np.ndarray, np.ndarray]:
+                   min_tri_angle_deg: float, z_start: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """World points [n,3] and a validity mask. Candidates per track: the back-projected depth of its first, second
     and last observation with depth, and triangulations (current poses) of its first with its last, first with
     second and second-last with last observation; the candidate that reprojects within ``init_gate_px`` in the
-    most observations wins (a wrong match then cannot place the landmark)."""
+    most observations wins (a wrong match then cannot place the landmark; depth first on a tie). ``z_start``
+    (per observation, 0 where none): the depth candidates the points start from instead of ``z``'s, while the
+    validity still comes from ``z`` and the triangulations (a depth that only places a point does not make it
+    a landmark)."""
     rank = {k: r for r, k in enumerate(sorted(set(img.tolist())))}
     age = np.array([rank[int(i)] for i in img])
-    cands: list[tuple[np.ndarray, np.ndarray]] = []
     by_age = np.lexsort((age, trk))  # per track, oldest keyframe first
+    p0, p1, pm, p2 = _picks(trk[by_age], (0, 1, -2, -1))
+    tri = [_triangulate(poses, img, xn, trk, by_age[u], by_age[v], n, intr, init_gate_px, min_tri_angle_deg)
+           for u, v in ((p0, p2), (p0, p1), (pm, p2))]
+
+    def inliers(X: np.ndarray, ok: np.ndarray) -> np.ndarray:
+        err = np.linalg.norm(project(poses, X[trk], img, intr) - uvu, axis=1)
+        return np.bincount(trk[ok[trk] & (err <= init_gate_px)], minlength=n)
+
+    def best(cands: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+        best_X, best_n = np.zeros((n, 3)), np.zeros(n, np.int64)
+        for X, _, inl in cands:
+            better = inl > best_n
+            best_X[better], best_n[better] = X[better], inl[better]
+        return best_X, best_n
+
+    tri_scored = [(X, ok, inliers(X, ok)) for X, ok in tri]
+    valid = [(X, ok, inliers(X, ok)) for X, ok in _depth_candidates(poses, img, xn, z, trk, n, by_age)] + tri_scored
+    X, n_valid = best(valid)
+    if z_start is not None:
+        start = _depth_candidates(poses, img, xn, z_start, trk, n, by_age)
+        X, _ = best([(Xs, ok, inliers(Xs, ok)) for Xs, ok in start] + tri_scored)
+    return X, n_valid >= 2
+
+
+def _depth_candidates(poses: dict[int, np.ndarray], img: np.ndarray, xn: np.ndarray, z: np.ndarray, trk: np.ndarray,
+                      n: int, by_age: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The world points of each track's first, second and last observation with depth ``z`` > 0, back-projected
+    with its keyframe's pose, and which tracks each candidate places."""
+    cands = []
     d = by_age[z[by_age] > 0]
     for pick in _picks(trk[d], (0, 1, -1)):
         o = d[pick]
@@ -49,17 +80,7 @@ def init_landmarks(poses: dict[int, np.ndarray], img: np.ndarray, xn: np.ndarray
         ok = np.zeros(n, bool)
         ok[trk[o]] = True
         cands.append((X, ok))
-    p0, p1, pm, p2 = _picks(trk[by_age], (0, 1, -2, -1))
-    for u, v in ((p0, p2), (p0, p1), (pm, p2)):
-        cands.append(_triangulate(poses, img, xn, trk, by_age[u], by_age[v], n, intr, init_gate_px,
-                                   min_tri_angle_deg))
-    best_X, best_n = np.zeros((n, 3)), np.zeros(n, np.int64)
-    for X, ok in cands:
-        err = np.linalg.norm(project(poses, X[trk], img, intr) - uvu, axis=1)
-        inl = np.bincount(trk[ok[trk] & (err <= init_gate_px)], minlength=n)
-        better = inl > best_n
-        best_X[better], best_n[better] = X[better], inl[better]
-    return best_X, best_n >= 2
+    return cands
 
 
 def _picks(sorted_trk: np.ndarray, ranks: tuple[int, ...]) -> list[np.ndarray]:

@@ -195,7 +195,7 @@ def _window_with_structure(structure_init: bool, turn_only: bool = False, seed: 
         poses = [make_pose(cv2.Rodrigues(np.array([0.0, 0.03 * k, 0.0]))[0], [0.001 * k, 0.0, 0.0]) for k in range(6)]
     else:
         X, poses = scene(), gt_poses()
-    ba = LocalBA(LocalBAConfig(window=len(poses) - 2 if not turn_only else 6, structure_init=structure_init))
+    ba = LocalBA(LocalBAConfig(window=6 if turn_only else 8, structure_init=structure_init))
     kps = []
     for k, T_wc in enumerate(poses):
         T = invert_pose(T_wc)
@@ -220,11 +220,11 @@ def test_monocular_landmarks_start_from_the_keyframe_structure_and_keep_their_tr
     spot, whose tracks cannot be triangulated, still solves nothing (their depth would be free)."""
     import dm_vo.local_ba as lba
 
-    seen: list[np.ndarray] = []
+    seen: list[tuple[np.ndarray, np.ndarray | None]] = []
     original = lba.init_landmarks
 
     def spy(poses, img, xn, uvu, z, *args):
-        seen.append(z.copy())
+        seen.append((z.copy(), None if args[-1] is None else args[-1].copy()))
         return original(poses, img, xn, uvu, z, *args)
 
     monkeypatch.setattr(lba, "init_landmarks", spy)
@@ -233,7 +233,9 @@ def test_monocular_landmarks_start_from_the_keyframe_structure_and_keep_their_tr
         ba, gt = _window_with_structure(on)
         seen.clear()
         results[on] = ba.optimize(perturbed(gt))
-        assert [np.mean(z > 0) > 0.9 for z in seen] == ([False, True] if on else [False])
+        assert len(seen) == 1 and not np.any(seen[0][0] > 0)  # monocular: no metric depth
+        z_start = seen[0][1]
+        assert (z_start is not None and np.mean(z_start > 0) > 0.9) if on else z_start is None
     assert results[True].stats["landmarks"] == results[False].stats["landmarks"]
     assert max_err(results[True], gt_poses()) < 1e-3
     for on in (False, True):
