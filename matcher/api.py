@@ -63,22 +63,26 @@ def bf16_faster_on_cpu() -> bool:
     return _BF16_FASTER
 
 
-def working_size(width: int, height: int, resolution: tuple[int, int], long_side: int = 0) -> tuple[int, int]:
+def working_size(width: int, height: int, resolution: tuple[int, int], long_side: int = 0,
+                 scale: float = 1.0) -> tuple[int, int]:
     """Network input (w, h) for a ``width`` x ``height`` image, aspect kept, sides multiples of 8.
 
-    ``long_side`` > 0: the long side becomes ``long_side`` when the image is larger (never upsampled: that adds
-    no detail and costs the square of the factor); 0: the image is fitted into the ``resolution`` box.
+    ``long_side`` > 0: the long side becomes ``long_side`` when the image is larger (never upsampled by this
+    rule); 0: the image is fitted into the ``resolution`` box. ``scale`` then resizes that input: the 1/8 token
+    grid gets finer by the factor (denser matches, at about ``scale``² the cost), which is what an upsampled
+    input buys a coarse-to-fine matcher even though it adds no image detail.
     """
     if long_side > 0:
         s = min(1.0, long_side / max(width, height))
-        return max(8, int(round(width * s / 8)) * 8), max(8, int(round(height * s / 8)) * 8)
-    bw, bh = resolution
-    if height > width and bw > bh:
-        bw, bh = bh, bw
-    s = min(bw / width, bh / height)
-    w = max(8, int(round(width * s / 8)) * 8)
-    h = max(8, int(round(height * s / 8)) * 8)
-    return min(w, bw), min(h, bh)
+        w, h = width * s, height * s
+    else:
+        bw, bh = resolution
+        if height > width and bw > bh:
+            bw, bh = bh, bw
+        s = min(bw / width, bh / height)
+        w = min(max(8, int(round(width * s / 8)) * 8), bw)
+        h = min(max(8, int(round(height * s / 8)) * 8), bh)
+    return max(8, int(round(w * scale / 8)) * 8), max(8, int(round(h * scale / 8)) * 8)
 
 
 def to_gray(image: np.ndarray) -> np.ndarray:
@@ -149,7 +153,8 @@ class MatcherModel:
 
     def input_size(self, width: int, height: int) -> tuple[int, int]:
         """Network input (w, h) this model uses for a ``width`` x ``height`` image (see ``working_size``)."""
-        return working_size(width, height, self.config.resolution, self.config.input_long_side)
+        return working_size(width, height, self.config.resolution, self.config.input_long_side,
+                            self.config.input_scale)
 
     def preprocess(self, image: np.ndarray) -> tuple[torch.Tensor, tuple[int, int], tuple[float, float]]:
         """uint8 image -> ([1,1,h,w] float in [0,1] on the device, original (W,H), scale (sx, sy))."""

@@ -60,6 +60,8 @@ class MatcherConfig:
     # >0: the input keeps the image's aspect ratio, long side scaled down to this (never up), sides rounded to
     # multiples of 8; 0: fit the ``resolution`` box. Shipped weights set it to the size they were validated at.
     input_long_side: int = 0
+    # the input of either rule resized by this factor (finer token grid, denser matches, ~factor² the cost)
+    input_scale: float = 1.0
 
     def __post_init__(self) -> None:
         self.backbone_widths = tuple(int(v) for v in self.backbone_widths)  # type: ignore[assignment]
@@ -86,6 +88,8 @@ class MatcherConfig:
             raise MatcherError(f"{where}: resolution must be (W, H), positive multiples of 8; got {self.resolution}")
         if int(self.input_long_side) != self.input_long_side or self.input_long_side < 0 or self.input_long_side % 8:
             raise MatcherError(f"{where}: input_long_side must be 0 or a positive multiple of 8; got {self.input_long_side}")
+        if not 0.25 <= float(self.input_scale) <= 4.0:
+            raise MatcherError(f"{where}: input_scale must be in [0.25, 4]; got {self.input_scale}")
         if int(self.fine_passes) != self.fine_passes or self.fine_passes < 1:
             raise MatcherError(f"{where}: fine_passes must be an integer >= 1; got {self.fine_passes}")
         if not 0 <= self.covisible_quantile < 50 or self.covisible_margin < 0 or not self.covisible_min_gain >= 1:

@@ -94,6 +94,15 @@ def test_adapter_reports_the_input_size_used(ckpt):
     assert info["input_sizes"] == [{"image": [160, 120], "network_input": [88, 64]}]
     assert info["resolution_box"] == [96, 64] and info["input_long_side"] is None and info["precision"] == "float32"
     assert m.input_size(160, 120) == (88, 64)
+    assert info["input_scale"] == 1.0
+
+
+def test_adapter_input_scale_option(ckpt):
+    m = create_matcher("deepmatcher", weights=str(ckpt), precision="fp32", input_scale=1.5)
+    m.extract(np.random.default_rng(4).integers(0, 256, (120, 160), dtype=np.uint8))
+    info = m.run_info()
+    assert info["input_scale"] == 1.5
+    assert info["input_sizes"] == [{"image": [160, 120], "network_input": [128, 96]}]  # the box's 88x64 x 1.5 = 132x96, to the stride
 
 
 def test_adapter_returns_freed_memory_after_each_matching(ckpt, monkeypatch):

@@ -133,6 +133,28 @@ def test_long_side_rule_keeps_the_aspect_and_never_upsamples():
     assert working_size(640, 480, box, 0) == (320, 240)  # 0: the box, as before
 
 
+def test_input_scale_resizes_the_input_of_either_rule():
+    box = (320, 240)
+    assert working_size(640, 480, box, 640, 1.3) == (832, 624)  # upsampled only by the explicit factor
+    assert working_size(1296, 968, box, 640, 1.3) == (832, 624)  # long side first, then the factor
+    assert working_size(320, 240, box, 640, 2.0) == (640, 480)
+    assert working_size(640, 480, box, 0, 0.5) == (160, 120)  # the box, then the factor
+    assert working_size(30, 20, box, 640, 0.25) == (8, 8)  # never below one stride
+
+
+def test_input_scale_in_the_model_and_its_bounds():
+    m = tiny_model(input_scale=1.5)  # the tiny box 96x64, then x1.5
+    a, b = images(4)
+    assert m.input_size(180, 120) == (144, 96)
+    f0 = m.extract(a)
+    assert f0.hw_i == (96, 144) and f0.image_size == (180, 120)
+    out = m.match_features(f0, m.extract(b))
+    assert np.all(out["kpts0"][:, 0] < 180) and np.all(out["kpts0"][:, 1] < 120)  # back in the image's pixels
+    for bad in (0.0, 8.0):
+        with pytest.raises(MatcherError, match="input_scale"):
+            load_preset("deepmatcher-cpu", {"input_scale": bad})
+
+
 def test_input_long_side_in_the_model_and_resolution_override(tmp_path):
     m = tiny_model(input_long_side=64)
     a, b = images(4)  # 180x120 -> 64x40 (long side 64, aspect kept); 150x90 -> 64x40 (38.4 -> 40)

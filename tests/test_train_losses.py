@@ -78,3 +78,37 @@ def test_fused_focal_path_matches_dense_masked_path():
     l2 = focal_matching_loss(G, E, torch.ones_like(E))
     (g2,) = torch.autograd.grad(l2, G)
     assert torch.allclose(l1, l2, atol=1e-6) and torch.allclose(g1, g2, rtol=1e-4, atol=1e-7)
+
+
+def test_unknown_entries_leave_the_negatives_on_both_paths():
+    torch.manual_seed(1)
+    G = torch.rand(2, 30, 40).clamp(0.01, 0.99).requires_grad_()
+    E = torch.rand(2, 30, 40) > 0.97
+    U = torch.rand(2, 30, 40) > 0.8
+    fast = focal_matching_loss(G, E, unknown=U)
+    dense = focal_matching_loss(G, E, ~(U & ~E))  # the same entries out through the mask
+    assert torch.allclose(fast, dense, atol=1e-6)
+    (gu,) = torch.autograd.grad(fast, G)
+    # unknown entries get no gradient (up to the rounding of the fused sum's correction)
+    assert gu[U & ~E].abs().max() < 1e-4 * gu[~U & ~E].abs().max()
+    assert torch.allclose(focal_matching_loss(G, E, unknown=torch.zeros_like(U)), focal_matching_loss(G, E))
+
+
+def test_epipolar_unknowns_are_the_unlabelled_entries_near_the_lines():
+    from matcher.train.losses import epipolar_unknowns
+
+    hw = (4, 5)  # token centres (8x + 3.5, 8y + 3.5)
+    n = hw[0] * hw[1]
+    F = torch.tensor([[0.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # x-translation: lines are rows
+    gt = torch.zeros(2, n, n, dtype=torch.bool)
+    gt[:, 6, 7] = True  # token 6 (row 1) matched to 7: row 6 and column 7 are labelled
+    band = torch.tensor([4.0, 0.0])  # the second pair has no band
+    u = epipolar_unknowns(gt, torch.stack([F, F]), band, hw, hw)
+    row = torch.arange(n) // hw[1]
+    near = row[:, None] == row[None, :]
+    free = torch.ones(n, dtype=torch.bool)
+    free0, free1 = free.clone(), free.clone()
+    free0[6], free1[7] = False, False
+    assert torch.equal(u[0], near & free0[:, None] & free1[None, :])
+    assert not u[1].any()
+    assert epipolar_unknowns(gt, torch.stack([F, F]), torch.zeros(2), hw, hw) is None

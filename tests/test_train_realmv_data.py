@@ -242,6 +242,30 @@ def test_epipolar_check_keeps_true_geometry_and_drops_a_wrong_one(tmp_path):
     assert fracs["wrong"] < 0.3 * fracs["plain"]
 
 
+def test_sfm_samples_carry_their_geometry_in_crop_pixels_for_the_epipolar_band(tmp_path):
+    """With ``epipolar_ignore_px`` the sample holds F between the two crops (the labels lie on its lines) and the
+    band; without it, zeros (no band)."""
+    e = np.array([900.0, 300.0, 1.0])
+    root, _ = fake_teacher(tmp_path / "true", sets=("setA",), n_points=800, epipole=e)
+    recs, _ = read_teacher_index(root)
+    photos = tmp_path / "true" / "photos"
+    on = TeacherPairs(recs, photos, HW, seed=1, cfg=TeacherConfig(max_edge=48.0, epipolar_ignore_px=8.0), augment=False)
+    off = TeacherPairs(recs, photos, HW, seed=1, cfg=TeacherConfig(max_edge=48.0), augment=False)
+    c = token_centers_np((HW[0] // 8, HW[1] // 8))
+    for k in range(6):  # both orders of the pair (F and Fᵀ)
+        s = on.sample(k)
+        assert float(s["epipolar_band"]) == 8.0
+        F = s["F01"].double().numpy()
+        v = s["valid01"].numpy()
+        lines = np.c_[c, np.ones(len(c))] @ F.T
+        w = s["w01"].double().numpy()
+        d = np.abs(np.sum(np.c_[w, np.ones(len(w))] * lines, 1)) / np.linalg.norm(lines[:, :2], axis=1)
+        assert v.sum() > 50 and np.median(d[v]) < 0.5 and np.max(d[v]) < 3.0
+        s_off = off.sample(k)
+        assert float(s_off["epipolar_band"]) == 0.0 and not s_off["F01"].any()
+        assert torch.equal(s_off["w01"], s["w01"])  # the band changes no label
+
+
 def test_build_data_adds_the_sfm_source_with_its_own_labels(tmp_path):
     from matcher.train.trainer import build_data
 

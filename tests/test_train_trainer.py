@@ -143,6 +143,32 @@ def test_coarse_only_source_trains_no_fine_stage(tmp_path):
     assert all(g is None or not g.any() for g in fine_grads)
 
 
+def test_epipolar_band_takes_unlabelled_entries_out_of_the_matching_loss(tmp_path):
+    """A batch whose pairs carry a true-geometry band: entries leave the matching loss, the labels stay; band 0:
+    the loss is the plain one to the bit."""
+    _, cfg = tiny_cfg(tmp_path)
+    torch.manual_seed(0)
+    model, _ = build_model(cfg)
+    mix, _ = build_data(cfg, log=lambda s: None)
+    batch = mix.batch(0, 0, 1, 2)
+    assert not batch["F01"].any() and not batch["epipolar_band"].any()  # homography pairs: no band
+    step = TrainStep(model, fine_pad_min=8)
+    model.eval()
+
+    def run(b):
+        torch.manual_seed(1)  # the fine stage's padding samples draw from the global generator too
+        with torch.no_grad():
+            return step(b, torch.Generator().manual_seed(1))
+
+    plain = run(batch)
+    F = torch.tensor([[0.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # rows: lines of a sideways move
+    zero_band = {**batch, "F01": torch.stack([F, F]), "epipolar_band": torch.zeros(2)}
+    assert torch.equal(run(zero_band)["loss_m"], plain["loss_m"]) and float(plain["n_unknown"]) == 0.0
+    banded = run({**batch, "F01": torch.stack([F, F]), "epipolar_band": torch.full((2,), 8.0)})
+    assert torch.isfinite(banded["loss_m"]) and float(banded["n_unknown"]) > 0
+    assert torch.equal(banded["n_gt"], plain["n_gt"])
+
+
 def test_unknown_coarse_only_source_is_a_clear_error(tmp_path):
     from matcher.errors import MatcherError
 

@@ -5,7 +5,8 @@
 #   weights are listed as validated for VO in dm_vo.matchers.auto.VO_VALIDATED_WEIGHTS, else sift; the run's
 #   first line says which and why; docs/vo.md "Automatic matcher choice"), sift, deepmatcher, orb or xfeat; matcher_options go to
 #   the matcher chosen (VO defaults for sift: contrast_threshold 0.01, see dm_vo.vo_runner.VO_MATCHER_DEFAULTS;
-#   deepmatcher: resolution, fine_passes, symmetric_anchor, subpixel: true | {window_px: 15, ...} for the photometric
+#   deepmatcher: resolution, input_scale (1: a finer token grid measured worse on TUM fr1, docs/vo.md), fine_passes,
+#   symmetric_anchor, subpixel: true | {window_px: 15, ...} for the photometric
 #   refinement of its matches, off by default: measured no better in VO, docs/vo.md; covisible: true matches the
 #   crops of a pair's confident matches again, off by default, measured on pairs only: docs/matcher.md).
 # frontend: keyframe policy (kf_*), tracking loss (min_track_inliers, max_lost_frames, blank_std, blur_ratio),

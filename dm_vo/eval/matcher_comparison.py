@@ -60,7 +60,8 @@ class DeepMatcherEval(Matcher):
             W, H = self.size
         else:
             W, H = w // 8 * 8, h // 8 * 8
-        r = cv2.resize(g, (W, H), interpolation=cv2.INTER_AREA) if (W, H) != (w, h) else g
+        interp = cv2.INTER_AREA if W < w else cv2.INTER_LINEAR  # as ``MatcherModel.preprocess``
+        r = cv2.resize(g, (W, H), interpolation=interp) if (W, H) != (w, h) else g
         return self._tensor(r), (w / W, h / H), g
 
     def _tensor(self, gray: np.ndarray) -> Any:

@@ -66,6 +66,8 @@ class DeepMatcherMatcher(Matcher):
     random), device ("cpu", "cuda"), precision ("auto", "fp32", "bf16", "fp16"), compile (torch.compile),
     resolution ([W, H] network input box, multiples of 8; None = the input size follows the frames: aspect kept,
     long side at the size the shipped weights were validated at, 640, never upsampled; see ``load_model``),
+    input_scale (that network input resized by this factor: a finer token grid, denser keyframe grids and tracks,
+    about the factor squared in matcher time; None = the weights' setting, 1),
     fine_passes, symmetric_fine and symmetric_anchor (the sub-pixel refinement, docs/matcher.md "Refinement passes";
     None = the weights' setting; symmetric_anchor is on by default here: a keyframe's keypoints stay one token grid
     in every pair, so the VO's multi-view tracks and monocular local BA work, docs/vo.md "DeepMatcher tracks"),
@@ -87,6 +89,7 @@ class DeepMatcherMatcher(Matcher):
         precision: str = "auto",
         compile: bool = False,
         resolution: tuple[int, int] | list[int] | None = None,
+        input_scale: float | None = None,
         fine_passes: int | None = None,
         symmetric_fine: bool | None = None,
         symmetric_anchor: bool | None = True,
@@ -99,7 +102,7 @@ class DeepMatcherMatcher(Matcher):
         if isinstance(weights, str) and weights.lower() == "none":
             weights = None
         overrides = {k: v for k, v in (("resolution", None if resolution is None else list(resolution)),
-                                        ("fine_passes", fine_passes), ("symmetric_fine", symmetric_fine),
+                                        ("input_scale", input_scale), ("fine_passes", fine_passes), ("symmetric_fine", symmetric_fine),
                                         ("symmetric_anchor", symmetric_anchor), ("covisible_rematch", covisible))
                      if v is not None} or None
         try:
@@ -144,6 +147,7 @@ class DeepMatcherMatcher(Matcher):
                 "device": str(self.model.device), "precision": str(self.model.dtype).removeprefix("torch."),
                 "input_long_side": self.model.config.input_long_side or None,
                 "resolution_box": None if self.model.config.input_long_side else list(self.model.config.resolution),
+                "input_scale": self.model.config.input_scale,
                 "input_sizes": [{"image": list(k), "network_input": list(v)} for k, v in self.input_sizes.items()],
                 "subpixel": {"enabled": self.subpixel.enabled, "window_px": self.subpixel.window_px,
                              "refined_fraction": self._refined[0] / self._refined[1] if self._refined[1] else None}}

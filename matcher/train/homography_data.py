@@ -131,9 +131,17 @@ def to_tensor(img: np.ndarray) -> torch.Tensor:
 
 
 def warp_sample(img0: np.ndarray, img1: np.ndarray, w01: np.ndarray, v01: np.ndarray, w10: np.ndarray,
-                v10: np.ndarray, source: str) -> dict:
-    """The training sample every pair source yields: both images and the token-centre warps A→B and B→A."""
+                v10: np.ndarray, source: str, F01: np.ndarray | None = None, band_px: float = 0.0) -> dict:
+    """The training sample every pair source yields: both images and the token-centre warps A→B and B→A.
+
+    ``F01`` (3x3, network-input pixels, ``x1ᵀ F01 x0 = 0``) and ``band_px`` > 0: the pair's true geometry where its
+    labels are sparse; the matching loss then leaves entries of unlabelled tokens within ``band_px`` of their
+    epipolar lines out of the negatives (``matcher.train.losses.epipolar_unknowns``). Without them (the default)
+    every unlabelled entry is a negative.
+    """
     return {
+        "F01": torch.from_numpy(np.zeros((3, 3)) if F01 is None else np.asarray(F01, np.float64)).float(),
+        "epipolar_band": torch.tensor(0.0 if F01 is None else float(band_px)),
         "image0": to_tensor(img0),
         "image1": to_tensor(img1),
         "w01": torch.from_numpy(w01).float(),

@@ -7,6 +7,8 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
+from matcher.geometry import token_centers
+
 
 @dataclass
 class LossConfig:
@@ -19,6 +21,30 @@ class LossConfig:
     clamp: float = 1e-6
 
 
+def epipolar_unknowns(conf_gt: torch.Tensor, F01: torch.Tensor, band_px: torch.Tensor, hw0_c: tuple[int, int],
+                      hw1_c: tuple[int, int]) -> torch.Tensor | None:
+    """Bool ``[B,N0,N1]``: entries (i, j) whose label the pair does not know, or None when no pair has a band.
+
+    Both tokens unlabelled (no GT match in ``conf_gt [B,N0,N1]``), and j's centre within ``band_px [B]`` of the
+    epipolar line ``F01 [B,3,3]`` (network-input pixels) of i's centre: the pair's true geometry allows them to
+    match, so a sparse-label pair must not teach them as a negative. A pair with ``band_px`` 0 marks nothing.
+    """
+    if not bool((band_px > 0).any()):
+        return None
+    dev = conf_gt.device
+    c0 = token_centers(hw0_c, device=dev, dtype=torch.float64)
+    c1 = token_centers(hw1_c, device=dev, dtype=torch.float64)
+    h0 = torch.cat([c0, torch.ones_like(c0[:, :1])], 1)  # [N0,3]
+    h1 = torch.cat([c1, torch.ones_like(c1[:, :1])], 1)
+    lines = torch.einsum("bkl,nl->bnk", F01.to(dev).double(), h0)  # [B,N0,3] epipolar lines in image 1
+    norm = lines[..., :2].norm(dim=-1).clamp(min=1e-12)
+    dist = (torch.einsum("bnk,mk->bnm", lines, h1)).abs() / norm[..., None]  # [B,N0,N1] px
+    band = band_px.to(dev).double()[:, None, None]
+    free0 = ~conf_gt.any(dim=2)  # [B,N0] no GT match
+    free1 = ~conf_gt.any(dim=1)  # [B,N1]
+    return (dist <= band) & (band > 0) & free0[:, :, None] & free1[:, None, :]
+
+
 def focal_matching_loss(
     conf: torch.Tensor,
     conf_gt: torch.Tensor,
@@ -26,15 +52,18 @@ def focal_matching_loss(
     alpha: float = 0.25,
     gamma: float = 2.0,
     eps: float = 1e-6,
+    unknown: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Dense focal loss over G ``[B,N0,N1]``.
 
     Lm = −(1/|E|)·Σ_E α(1−G)^η log G − (1/Nneg)·Σ_{∉E} (1−α) G^η log(1−G); entries where ``mask`` is False
-    (padded tokens) count in neither sum nor denominator. An empty E or empty negative set contributes 0.
+    (padded tokens) or ``unknown`` is True (``epipolar_unknowns``) count in neither sum nor denominator. An empty E
+    or empty negative set contributes 0.
     """
     g = conf.float().clamp(eps, 1.0 - eps)
     pos = conf_gt.bool()
     if mask is not None:
+        mask = mask if unknown is None else mask & ~(unknown & ~pos)
         pos = pos & mask
         neg = ~pos & mask
         n_pos, n_neg = pos.sum(), neg.sum()
@@ -49,6 +78,10 @@ def focal_matching_loss(
     n_neg = g.numel() - n_pos
     s_all = _NegFocalSum.apply(g, gamma)
     s_pos_as_neg = (gp.pow(gamma) * torch.log1p(-gp)).sum()
+    if unknown is not None:  # their negative terms come out of the dense sum as the positives' do
+        gu = g.flatten()[torch.nonzero((unknown & ~pos).flatten(), as_tuple=True)[0]]
+        s_pos_as_neg = s_pos_as_neg + (gu.pow(gamma) * torch.log1p(-gu)).sum()
+        n_neg = n_neg - len(gu)
     ln = -(1.0 - alpha) * (s_all - s_pos_as_neg) / n_neg.clamp(min=1)
     lp = (-alpha * (1.0 - gp).pow(gamma) * torch.log(gp)).sum() / n_pos.clamp(min=1)
     return lp + ln
@@ -102,9 +135,10 @@ def total_loss(
     valid: torch.Tensor,
     label: torch.Tensor,
     cfg: LossConfig = LossConfig(),
+    unknown: torch.Tensor | None = None,
 ) -> dict[str, torch.Tensor]:
     """All three terms and their weighted sum as a dict (``loss``, ``loss_m``, ``loss_r``, ``loss_c``)."""
-    lm = focal_matching_loss(conf, conf_gt, mask, cfg.alpha, cfg.gamma, cfg.clamp)
+    lm = focal_matching_loss(conf, conf_gt, mask, cfg.alpha, cfg.gamma, cfg.clamp, unknown)
     lr = offset_loss(offset, delta_gt_px, label & valid)
     lc = confidence_loss(logits, label, valid)
     return {"loss": lm + cfg.beta * lr + cfg.phi * lc, "loss_m": lm, "loss_r": lr, "loss_c": lc}

@@ -45,6 +45,10 @@ class TeacherConfig:
     # line (Sampson distance, stored-image pixels) is invalid. On for SfM pairs (``data.sfm``), whose F is the true
     # geometry; off for the XFeat teacher, whose F is its own RANSAC fit
     epipolar_px: float = 0.0
+    # > 0, for pairs with a true ``F``: the matching loss does not count an entry (i, j) of two unlabelled tokens
+    # as a negative when j's centre lies within this many network-input pixels of i's epipolar line — sparse labels
+    # leave most tokens unlabelled, and their true matches lie on those lines
+    epipolar_ignore_px: float = 0.0
     photometric: PhotometricConfig = field(default_factory=lambda: PhotometricConfig(strength=0.7))
 
 
@@ -251,6 +255,19 @@ def _uncrop_points(pts: np.ndarray, crop: tuple[int, int, int, int], out_hw: tup
     return (pts + 0.5) / s - 0.5 + np.array([x0, y0])
 
 
+def crop_fundamental(F: np.ndarray, crop0: tuple[int, int, int, int], crop1: tuple[int, int, int, int],
+                     out_hw: tuple[int, int]) -> np.ndarray:
+    """``F`` of stored-image pixels → the same geometry between the two crop-and-resize images (``x1ᵀ F x0``)."""
+
+    def uncrop(crop: tuple[int, int, int, int]) -> np.ndarray:  # homogeneous form of ``_uncrop_points``
+        x0, y0, cw, ch = crop
+        sx, sy = cw / out_hw[1], ch / out_hw[0]
+        return np.array([[sx, 0.0, 0.5 * sx - 0.5 + x0], [0.0, sy, 0.5 * sy - 0.5 + y0], [0.0, 0.0, 1.0]])
+
+    Fc = uncrop(crop1).T @ F @ uncrop(crop0)
+    return Fc / max(np.abs(Fc).max(), 1e-300)
+
+
 def sampson_px(F: np.ndarray, x0: np.ndarray, x1: np.ndarray) -> np.ndarray:
     """Sampson distance [N] (pixels) of correspondences ``x0`` [N,2] ↔ ``x1`` [N,2] under ``x1ᵀ F x0 = 0``."""
     a = np.c_[x0, np.ones(len(x0))]
@@ -356,4 +373,5 @@ class TeacherPairs:
         if self.augment:
             img0 = photometric(img0, rng, self.cfg.photometric)
             img1 = photometric(img1, rng, self.cfg.photometric)
-        return warp_sample(img0, img1, w01, v01, w10, v10, self.name)
+        Fc = crop_fundamental(F, ca, cb, self.hw) if F is not None and self.cfg.epipolar_ignore_px > 0 else None
+        return warp_sample(img0, img1, w01, v01, w10, v10, self.name, Fc, self.cfg.epipolar_ignore_px)

@@ -7,7 +7,7 @@ from torch import nn
 
 from matcher.geometry import token_centers
 from matcher.model import swap_fine_inputs
-from matcher.train.losses import LossConfig, offset_loss, total_loss
+from matcher.train.losses import LossConfig, epipolar_unknowns, offset_loss, total_loss
 from matcher.train.supervision import coarse_gt, fine_gt, fine_samples
 
 
@@ -53,12 +53,17 @@ class TrainStep(nn.Module):
         delta, valid, label = fine_gt(batch["w01"], batch["valid01"], b_ids, i_ids, j_ids, hw1_c, self.psi)
         fine_ok = self._fine_supervised(batch, b_ids)
         valid, label = valid & fine_ok, label & fine_ok
-        losses = total_loss(conf, gt, None, fine["offset"], fine["confidence_logits"], delta, valid, label, self.loss_cfg)
+        unknown = None
+        if "F01" in batch and "epipolar_band" in batch:
+            unknown = epipolar_unknowns(gt, batch["F01"], batch["epipolar_band"], hw0_c, hw1_c)
+        losses = total_loss(conf, gt, None, fine["offset"], fine["confidence_logits"], delta, valid, label,
+                            self.loss_cfg, unknown)
         if self.refine_passes or self.symmetric_fine:
             self._refinement_losses(losses, coarse, batch, b_ids, i_ids, j_ids, fine["offset"], delta, label, fine_ok)
         losses["n_gt"] = gt.sum().detach().float() / gt.shape[0]
         losses["n_pred"] = torch.tensor(float(len(pred[0])) / gt.shape[0])
         losses["n_fine"] = torch.tensor(float(len(b_ids)))
+        losses["n_unknown"] = torch.tensor(0.0 if unknown is None else float(unknown.sum()) / gt.shape[0])
         losses["frac_pos"] = label.float().mean().detach() if len(label) else torch.tensor(0.0)
         return losses
 
