@@ -232,7 +232,7 @@ def load_model(
              The checkpoint's preset must match ``preset``.
     precision: "auto" (CPU: bf16 autocast only if it is measured faster here; CUDA: bf16, else fp16), "fp32",
                "bf16", "fp16" (CUDA only). overrides: inference settings (thresholds, resolution, input_long_side,
-               fine_passes, symmetric_fine, symmetric_anchor) to change; shipped weights first take the manifest's
+               input_scale, fine_passes, symmetric_fine, symmetric_anchor) to change; shipped weights first take the manifest's
                "inference" settings.
 
     Input size: images of any size are accepted. The shipped weights' manifest sets ``input_long_side`` (640, the

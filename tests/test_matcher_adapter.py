@@ -102,7 +102,8 @@ def test_adapter_input_scale_option(ckpt):
     m.extract(np.random.default_rng(4).integers(0, 256, (120, 160), dtype=np.uint8))
     info = m.run_info()
     assert info["input_scale"] == 1.5
-    assert info["input_sizes"] == [{"image": [160, 120], "network_input": [128, 96]}]  # the box's 88x64 x 1.5 = 132x96, to the stride
+    # the box's 88x64 x 1.5 = 132x96, rounded to the stride
+    assert info["input_sizes"] == [{"image": [160, 120], "network_input": [128, 96]}]
 
 
 def test_adapter_returns_freed_memory_after_each_matching(ckpt, monkeypatch):

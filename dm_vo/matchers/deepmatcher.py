@@ -101,10 +101,10 @@ class DeepMatcherMatcher(Matcher):
 
         if isinstance(weights, str) and weights.lower() == "none":
             weights = None
-        overrides = {k: v for k, v in (("resolution", None if resolution is None else list(resolution)),
-                                        ("input_scale", input_scale), ("fine_passes", fine_passes), ("symmetric_fine", symmetric_fine),
-                                        ("symmetric_anchor", symmetric_anchor), ("covisible_rematch", covisible))
-                     if v is not None} or None
+        options = (("resolution", None if resolution is None else list(resolution)), ("input_scale", input_scale),
+                   ("fine_passes", fine_passes), ("symmetric_fine", symmetric_fine),
+                   ("symmetric_anchor", symmetric_anchor), ("covisible_rematch", covisible))
+        overrides = {k: v for k, v in options if v is not None} or None
         try:
             self.model = load_model(preset, weights=weights, device=device, precision=precision, compile=compile,
                                     overrides=overrides)
