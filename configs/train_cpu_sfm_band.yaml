@@ -4,8 +4,9 @@
 # as a negative, its true match included; with the band, an entry of two unlabelled tokens within 8 px (network
 # input, 320x240) of the first one's epipolar line under the pair's true F is left out of the negatives
 # (matcher.train.losses.epipolar_unknowns). Result (session 27): measured against the same run without the band,
-# not shipped; v5 stays the default (docs/model_card.md, "Session 27"). Same start, seed, mix and schedule as sessions 11-12; bf16 autocast where it is faster
-# (amp: auto; the 2-core EPYC with avx512_bf16 measured 3.2x, docs/model_card.md "Session 19").
+# not shipped; v5 stays the default (docs/model_card.md, "Session 27"). Same start, seed, mix and schedule as
+# sessions 11-12; bf16 autocast where it is faster (amp: auto; the 2-core EPYC with avx512_bf16 measured 3.2x,
+# docs/model_card.md "Session 19").
 # From a fresh clone: the synthetic scenes as in configs/train_cpu_wide2.yaml, the SfM pairs with
 #   OMP_NUM_THREADS=1 python -m apps.build_teacher_pairs --sfm --threads 1 --out work_data/teacher_sfm
 #   python -m apps.cli train --config configs/train_cpu_sfm_band.yaml --out runs/cpu_sfm_band --time-budget 85
