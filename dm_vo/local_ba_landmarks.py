@@ -48,19 +48,21 @@ def init_landmarks(poses: dict[int, np.ndarray], img: np.ndarray, xn: np.ndarray
         err = np.linalg.norm(project(poses, X[trk], img, intr) - uvu, axis=1)
         return np.bincount(trk[ok[trk] & (err <= init_gate_px)], minlength=n)
 
-    def best(cands: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    def best(cands: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+        """Per track, the candidate point (X, its inlier counts) with the most inliers; the earlier on a tie."""
         best_X, best_n = np.zeros((n, 3)), np.zeros(n, np.int64)
-        for X, _, inl in cands:
+        for X, inl in cands:
             better = inl > best_n
             best_X[better], best_n[better] = X[better], inl[better]
         return best_X, best_n
 
-    tri_scored = [(X, ok, inliers(X, ok)) for X, ok in tri]
-    valid = [(X, ok, inliers(X, ok)) for X, ok in _depth_candidates(poses, img, xn, z, trk, n, by_age)] + tri_scored
-    X, n_valid = best(valid)
+    def scored(z_depth: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        return [(X, inliers(X, ok)) for X, ok in _depth_candidates(poses, img, xn, z_depth, trk, n, by_age)]
+
+    tri_scored = [(X, inliers(X, ok)) for X, ok in tri]
+    X, n_valid = best(scored(z) + tri_scored)
     if z_start is not None:
-        start = _depth_candidates(poses, img, xn, z_start, trk, n, by_age)
-        X, _ = best([(Xs, ok, inliers(Xs, ok)) for Xs, ok in start] + tri_scored)
+        X, _ = best(scored(z_start) + tri_scored)
     return X, n_valid >= 2
 
 

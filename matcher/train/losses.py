@@ -29,20 +29,24 @@ def epipolar_unknowns(conf_gt: torch.Tensor, F01: torch.Tensor, band_px: torch.T
     epipolar line ``F01 [B,3,3]`` (network-input pixels) of i's centre: the pair's true geometry allows them to
     match, so a sparse-label pair must not teach them as a negative. A pair with ``band_px`` 0 marks nothing.
     """
-    if not bool((band_px > 0).any()):
-        return None
     dev = conf_gt.device
+    banded = torch.nonzero(band_px.to(dev) > 0, as_tuple=True)[0]
+    if len(banded) == 0:
+        return None
     c0 = token_centers(hw0_c, device=dev, dtype=torch.float64)
     c1 = token_centers(hw1_c, device=dev, dtype=torch.float64)
     h0 = torch.cat([c0, torch.ones_like(c0[:, :1])], 1)  # [N0,3]
     h1 = torch.cat([c1, torch.ones_like(c1[:, :1])], 1)
-    lines = torch.einsum("bkl,nl->bnk", F01.to(dev).double(), h0)  # [B,N0,3] epipolar lines in image 1
+    lines = torch.einsum("bkl,nl->bnk", F01.to(dev).double()[banded], h0)  # [b,N0,3] epipolar lines in image 1
     norm = lines[..., :2].norm(dim=-1).clamp(min=1e-12)
-    dist = (torch.einsum("bnk,mk->bnm", lines, h1)).abs() / norm[..., None]  # [B,N0,N1] px
-    band = band_px.to(dev).double()[:, None, None]
-    free0 = ~conf_gt.any(dim=2)  # [B,N0] no GT match
-    free1 = ~conf_gt.any(dim=1)  # [B,N1]
-    return (dist <= band) & (band > 0) & free0[:, :, None] & free1[:, None, :]
+    dist = (torch.einsum("bnk,mk->bnm", lines, h1)).abs() / norm[..., None]  # [b,N0,N1] px
+    band = band_px.to(dev).double()[banded][:, None, None]
+    gt = conf_gt[banded]
+    free0 = ~gt.any(dim=2)  # [b,N0] no GT match
+    free1 = ~gt.any(dim=1)  # [b,N1]
+    out = torch.zeros_like(conf_gt)  # only the pairs with a band are computed (the others mark nothing)
+    out[banded] = (dist <= band) & free0[:, :, None] & free1[:, None, :]
+    return out
 
 
 def focal_matching_loss(
