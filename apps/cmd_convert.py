@@ -21,7 +21,7 @@ FORMAT_NAMES = ("scannet", "folder", "tum", "mcap-foxglove", "mcap-ros2")
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("convert", help="write a recorded sequence in another layout (e.g. TUM -> ScanNet scenes)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("source", help="MCAP / ROS 1 bag file, image folder, ScanNet export or TUM RGB-D directory")
+    p.add_argument("source", help="MCAP / ROS 1 bag / video file, image folder, ScanNet export, TUM RGB-D or 7-Scenes directory")
     p.add_argument("out", help="output directory (scannet, folder, tum) or .mcap file (mcap-*)")
     p.add_argument("--format", dest="fmt", choices=FORMAT_NAMES, default=None,
                    help="output layout (default: mcap-foxglove for *.mcap, else scannet)")

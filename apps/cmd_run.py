@@ -12,7 +12,7 @@ from apps.arg_types import non_negative_float, non_negative_int
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="visual odometry: trajectory, map.db and rerun recording from a sequence")
-    p.add_argument("source", help="MCAP / ROS 1 bag file, image folder, ScanNet export or TUM RGB-D directory")
+    p.add_argument("source", help="MCAP / ROS 1 bag / video file, image folder, ScanNet export, TUM RGB-D or 7-Scenes directory")
     p.add_argument("--out", help="output directory (default: runs/<source name>); a previous run's result there is "
                    "replaced atomically, anything else only with --overwrite")
     p.add_argument("--overwrite", action="store_true",

@@ -136,3 +136,28 @@ def test_run_a_7scenes_sequence(tmp_path, capsys):
     s = json.loads((out / "summary.json").read_text())
     # measured 2.3 mm (the generator's principal point sits 1 % off the centre the 7-Scenes camera assumes)
     assert s["mode"] == "rgbd" and s["tracked_frames"] == 12 and s["ate"]["rmse"] < 0.008
+
+
+def test_run_a_video_file(tmp_path, capsys):
+    """A video with its calibration and ground truth beside it: a monocular run, evaluated; its folder is refused
+    as ``--out`` (it holds the video)."""
+    from tests.test_sources_video import write_video
+    from dm_vo.trajectory_io import Trajectory, write_tum
+
+    frames = generate_sequence(20, size=(256, 192), seed=4, textures="procedural")
+    video = write_video([f.image for f in frames], tmp_path / "walk.avi")
+    K = frames[0].intrinsics
+    (tmp_path / "walk.intrinsics.txt").write_text(f"{K.fx} {K.fy} {K.cx} {K.cy}\n")
+    write_tum(tmp_path / "walk.groundtruth.tum",
+              Trajectory(np.arange(len(frames)) / 10.0, np.stack([f.gt_pose for f in frames])))
+    out = tmp_path / "out"
+    assert main(["run", str(video), "--out", str(out), "--matcher", "sift", "--no-progress"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    # measured 20/20 tracked, Sim(3) 3.6 mm on 0.15 m of path
+    assert s["mode"] == "monocular" and s["tracked_frames"] >= 18 and s["ate"]["rmse"] < 0.01
+    assert len(read_tum(out / "trajectory.tum")) == s["tracked_frames"]
+    capsys.readouterr()
+    assert main(["run", str(video), "--out", str(tmp_path), "--matcher", "sift", "--no-progress"]) != 0
+    assert "holds the input" in _err_line(capsys)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out", "walk.avi", "walk.groundtruth.tum",
+                                                          "walk.intrinsics.txt"]

@@ -1,7 +1,8 @@
-"""Frame sources: one interface (``FrameSource`` streaming ``Frame``) over MCAP logs, ROS 1 bags, image folders,
-ScanNet exports, TUM RGB-D and 7-Scenes sequences. ``open_source`` picks the format from the path.
+"""Frame sources: one interface (``FrameSource`` streaming ``Frame``) over MCAP logs, ROS 1 bags, video files,
+image folders, ScanNet exports, TUM RGB-D and 7-Scenes sequences. ``open_source`` picks the format from the path.
 
-Detection order: a file is an MCAP or a ROS 1 bag by its magic bytes (any extension); a directory is a
+Detection order: a file is an MCAP or a ROS 1 bag by its magic bytes (any extension), else a video by its
+extension (``dm_vo.sources.video.VIDEO_EXTENSIONS``); a directory is a
 rosbag2 / MCAP directory if it holds exactly one ``*.mcap``, ScanNet if it has ``color/`` beside ``pose/`` or
 ``intrinsic/``, TUM RGB-D if it has ``rgb.txt``, 7-Scenes if it holds ``frame-*.color.*`` files (a sequence) or
 ``seq-*`` folders of them (a scene: one sequence is run at a time), and otherwise an image folder.
@@ -22,7 +23,8 @@ __all__ = ["FrameSource", "SourceConfig", "open_source", "detect_format"]
 
 
 def detect_format(path: str | Path) -> str:
-    """"mcap", "bag", "scannet", "tum", "7scenes" or "folder" for ``path``; DmVoError if it is none of them."""
+    """"mcap", "bag", "video", "scannet", "tum", "7scenes" or "folder" for ``path``; DmVoError if it is none of
+    them."""
     from dm_vo.sources.mcap_source import MCAP_MAGIC
     from dm_vo.sources.scannet import is_scannet_dir
     from dm_vo.sources.sevenscenes import is_sevenscenes
@@ -45,7 +47,12 @@ def detect_format(path: str | Path) -> str:
             raise DmVoError(f"{p}: not a valid {p.suffix[1:].upper()} file (bad magic bytes); the file is damaged or empty")
         if p.suffix.lower() == ".db3":
             raise DmVoError(f"{p}: ROS 2 SQLite bags are not supported; convert with 'ros2 bag convert' to MCAP")
-        raise DmVoError(f"{p}: unsupported input file; give an .mcap, a .bag, or a directory of images")
+        from dm_vo.sources.video import VIDEO_EXTENSIONS, is_video_file
+
+        if is_video_file(p):
+            return "video"
+        raise DmVoError(f"{p}: unsupported input file; give an .mcap, a .bag, a video ({', '.join(VIDEO_EXTENSIONS)}) "
+                        "or a directory of images")
     mcaps = sorted(p.glob("*.mcap"))
     if len(mcaps) == 1:
         return "mcap"
@@ -87,6 +94,10 @@ def open_source(
         from dm_vo.sources.ros1_bag import Ros1BagSource
 
         return Ros1BagSource(p, cfg)
+    if kind == "video":
+        from dm_vo.sources.video import VideoSource
+
+        return VideoSource(p, cfg)
     if kind == "scannet":
         from dm_vo.sources.scannet import ScanNetSource
 
