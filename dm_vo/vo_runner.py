@@ -384,6 +384,7 @@ def _summary(report: FrontendReport, n: int, elapsed: float, io: Timings, matche
         "relocalizations": s["relocalizations"],
         "loop_closures": s["loop_closures"],
         "keyframe_reuses": s["keyframe_reuses"],
+        "keyframe_reuses_refused": s["reuses_refused"],  # monocular: the two poses disagreed (mono_reuse_agreement)
         "rescued_frames": s["rescued"],  # tracked against the frame before, made a keyframe (rescue_from_previous)
         "rotation_only_frames": s["rotation_only"],
         "invalid_depth_frames": s["invalid_depth_frames"],  # depth not usable (NaN/inf/0/out of range): no depth

@@ -12,7 +12,8 @@ pytest.importorskip("hypothesis")  # the test extra; without it the default suit
 from hypothesis import given, strategies as st  # noqa: E402
 
 from dm_vo.sources import open_source
-from tests.fuzz_support import IntactFiles, check_log_frames, flip_bytes, fuzz_settings, outcome, quiet_sources  # noqa: F401
+from tests.fuzz_support import (  # noqa: F401 (quiet_sources: autouse fixture)
+    IntactFiles, check_log_frames, flip_bytes, fuzz_settings, outcome, quiet_sources)
 from tests.test_sources_video import write_video
 
 pytestmark = pytest.mark.slow

@@ -67,3 +67,57 @@ def test_reuse_needs_verified_overlap(out_and_back):
     fe = Frontend(create_matcher("sift", **VO_MATCHER_DEFAULTS["sift"]), FrontendConfig(reloc_min_inliers=10**6))
     drive(fe, out_and_back)
     assert fe.stats["keyframe_reuses"] == 0
+
+
+def test_disagreement_is_measured_against_the_keyframe_policy_bounds():
+    """The position difference as a fraction of kf_translation_ratio x the old keyframe's median depth; a rotation
+    difference alone does not count (the loop factor corrects rotation drift)."""
+    from types import SimpleNamespace
+
+    import cv2
+
+    from dm_vo.tracking.reuse import KeyframeReuse
+
+    def rotation_about_axis(axis, angle):
+        return cv2.Rodrigues(np.asarray(axis, float) * angle)[0]
+
+    cfg = FrontendConfig(kf_translation_ratio=0.1, kf_rotation_deg=10.0)
+    old_pose = make_pose(np.eye(3), np.array([1.0, 2.0, 3.0]))
+    stub = SimpleNamespace(cfg=cfg, graph=SimpleNamespace(pose=lambda kid: old_pose),
+                           memory=SimpleNamespace(info={7: SimpleNamespace(median_depth=4.0)}))
+    old = SimpleNamespace(id=7, median_depth=1.0)
+    T_kc = make_pose(rotation_about_axis([0, 1, 0], np.deg2rad(2.0)), np.array([0.0, 0.0, 0.5]))
+    through_old = old_pose @ T_kc
+    agree = KeyframeReuse.disagreement(stub, old, SimpleNamespace(T_kc=T_kc), through_old)
+    assert agree == pytest.approx(0.0, abs=1e-9)
+    shifted = through_old @ make_pose(np.eye(3), np.array([0.2, 0.0, 0.0]))  # 0.2 of a 0.4 bound
+    assert KeyframeReuse.disagreement(stub, old, SimpleNamespace(T_kc=T_kc), shifted) == pytest.approx(0.5)
+    turned = through_old @ make_pose(rotation_about_axis([0, 0, 1], np.deg2rad(8.0)), np.zeros(3))
+    assert KeyframeReuse.disagreement(stub, old, SimpleNamespace(T_kc=T_kc), turned) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_monocular_reuse_only_where_the_two_poses_agree(out_and_back, monkeypatch):
+    """Monocular, the same revisits: every reuse taken passes ``mono_reuse_agreement``; 0 turns reuse off."""
+    import dm_vo.tracking.reuse as reuse_module
+
+    seen: list[float] = []
+    measure = reuse_module.KeyframeReuse.disagreement
+    monkeypatch.setattr(reuse_module.KeyframeReuse, "disagreement",
+                        lambda self, old, r, pose: seen.append(measure(self, old, r, pose)) or seen[-1])
+
+    def run(agreement: float) -> Frontend:
+        seen.clear()
+        fe = Frontend(create_matcher("sift", **VO_MATCHER_DEFAULTS["sift"]),
+                      FrontendConfig(use_depth=False, mono_reuse_agreement=agreement))
+        tr = drive(fe, out_and_back)
+        assert fe.mono and len(tr.poses) == len(out_and_back)
+        return fe
+
+    fe = run(1e9)  # no bound: measured 3 reuses, disagreements 0.09 / 0.41 / 0.47
+    assert fe.stats["keyframe_reuses"] >= 2 and fe.stats["reuses_refused"] == 0
+    fe = run(0.25)  # measured: 1 taken (0.09), 3 refused (0.41, 0.29, 0.28)
+    assert fe.stats["reuses_refused"] >= 1 and fe.stats["keyframe_reuses"] >= 1
+    assert sum(d <= 0.25 for d in seen) >= fe.stats["keyframe_reuses"]
+    assert sum(d > 0.25 for d in seen) == fe.stats["reuses_refused"]
+    fe = run(0.0)
+    assert fe.stats["keyframe_reuses"] == 0 and not seen

@@ -19,8 +19,10 @@
 #   first frame after skipped/lost ones must pass the same verification to be tracked. reuse_keyframes: a frame
 #   that would become a keyframe first tries the reuse_candidates old keyframes nearest its pose; one that tracks
 #   it (same verification, inside the keyframe policy) becomes the current keyframe again, joined to the last by
-#   a loop factor, so a revisited path adds no keyframes (needs relocalize). spread_corrections (monocular | all |
-#   off): the frames between two keyframes take the share of the later keyframe's final correction (local BA,
+#   a loop factor, so a revisited path adds no keyframes (needs relocalize); in monocular runs only when the
+#   frame's position through the old keyframe agrees with its position through the current one within
+#   mono_reuse_agreement of the keyframe policy's translation bound (0: no reuse in monocular runs).
+#   spread_corrections (monocular | all | off): the frames between two keyframes take the share of the later keyframe's final correction (local BA,
 #   pose graph) their time gives them, so the trajectory does not step at keyframes (docs/vo.md).
 # two_view: essential matrix (method prosac|magsac|ransac on confidence-sorted matches, threshold in pixels,
 #   confidence-weighted refinement, rotation/planar degeneracy thresholds).
@@ -73,6 +75,7 @@ frontend:
   reloc_verify_after_gap: true
   reuse_keyframes: true
   reuse_candidates: 3
+  mono_reuse_agreement: 0.25
   # Rolling-shutter readout of the camera, first row to last, in ms: each keypoint is moved to the frame's timestamp
   # with the camera's velocity (from the neighbouring tracked poses) before PnP. null: the source's camera (TUM fr1:
   # 27, measured; other sources 0); 0: global shutter. `dm-vo run --rolling-shutter MS` sets it. docs/vo.md.

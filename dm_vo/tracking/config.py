@@ -52,6 +52,11 @@ class FrontendConfig:
     reloc_verify_after_gap: bool = True  # first frame after skipped/lost ones: tracking needs the reloc_min_* too
     reuse_keyframes: bool = True  # revisited place: track an old keyframe there (+ loop factor) instead of a new one
     reuse_candidates: int = 3  # nearest old keyframes (by pose) tried before a new keyframe is made
+    # monocular runs: a revisited keyframe is reused only when the frame's position through it agrees with its
+    # position through the current keyframe within this fraction of the keyframe policy's translation bound
+    # (kf_translation_ratio x median depth); the SE(3) loop factor of a reuse cannot absorb a scale drift between
+    # the two parts of the map (docs/vo.md "Keyframe reuse in monocular runs"); 0: no reuse in monocular runs
+    mono_reuse_agreement: float = 0.25
     rolling_shutter_ms: float | None = None  # camera readout, first row to last (None: the source's camera; 0: off)
 
     RANGES: ClassVar[dict] = {  # checked by dm_vo.config_merge.merge_config
@@ -65,6 +70,7 @@ class FrontendConfig:
         "min_structure_points": NON_NEGATIVE, "scale_seed_points": at_least(1), "direct_pnp_reproj_px": POSITIVE,
         "reloc_candidates": at_least(1), "reloc_min_inliers": at_least(1), "reloc_min_inlier_ratio": FRACTION,
         "reloc_min_score": between(-1, 1), "reloc_cache_keyframes": NON_NEGATIVE, "reuse_candidates": at_least(1),
+        "mono_reuse_agreement": NON_NEGATIVE,
         "rolling_shutter_ms": NON_NEGATIVE, "spread_corrections": one_of("monocular", "all", "off"),
     }
 

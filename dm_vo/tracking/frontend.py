@@ -60,8 +60,9 @@ from dm_vo.tracking.timing import Timings
 from dm_vo.types import Frame
 
 STATS = ("frames", "tracked", "skipped", "lost_frames", "tracking_losses", "segments", "reconnections",
-         "loop_closures", "rotation_only", "relocalizations", "keyframe_reuses", "invalid_depth_frames",
-         "keyframes_without_depth", "local_ba_runs", "rolling_shutter_frames", "rolling_shutter_ms", "rescued")
+         "loop_closures", "rotation_only", "relocalizations", "keyframe_reuses", "reuses_refused",
+         "invalid_depth_frames", "keyframes_without_depth", "local_ba_runs", "rolling_shutter_frames",
+         "rolling_shutter_ms", "rescued")
 
 
 class Frontend:
@@ -218,7 +219,7 @@ class Frontend:
             self.stats["rotation_only"] += 1
         reason = ""
         needs = needs_keyframe(kf, self.keyframes.current, rel, frame, self.mono, self.cfg)
-        reused = self.reuse.reuse(frame, feats, kf, rel, pose) if needs else None
+        reused = self.reuse.reuse(frame, feats, kf, rel, pose, bool(self.mono)) if needs else None
         if reused is not None:
             kf, rel = reused  # tracked against the revisited keyframe instead of making a new one
             reason = f"revisited keyframe {kf.id}"

@@ -49,14 +49,25 @@ class KeyframeReuse:
                 cands.append((d, kid))
         return [kid for _, kid in sorted(cands)[: c.reuse_candidates]]
 
+    def disagreement(self, old: Keyframe, r: Relative, pose: np.ndarray) -> float:
+        """How far the frame's position through ``old`` (``r``) lands from its position in ``pose`` (through the
+        current keyframe), as a fraction of the keyframe policy's translation bound (kf_translation_ratio x
+        ``old``'s median depth). Rotation is left out: a rotation drift is what the loop factor corrects."""
+        D = invert_pose(pose) @ self.graph.pose(old.id) @ r.T_kc
+        depth = self.memory.info[old.id].median_depth if old.id in self.memory.info else old.median_depth
+        return float(np.linalg.norm(D[:3, 3])) / max(self.cfg.kf_translation_ratio * depth, 1e-9)
+
     def reuse(self, frame: Frame, feats: Any, kf: Keyframe, rel: Relative,
-              pose: np.ndarray) -> tuple[Keyframe, Relative] | None:
+              pose: np.ndarray, mono: bool = False) -> tuple[Keyframe, Relative] | None:
         """The frame has left ``kf``: if it is back where an older keyframe of the same map was made, that keyframe
         becomes the current one instead of a new keyframe (the map, graph and memory then stop growing on a
         revisited path) and a loop factor joins it to ``kf``. Each candidate is matched and must pass the
-        relocalization verification without the keyframe policy leaving it."""
+        relocalization verification without the keyframe policy leaving it; in a monocular run (``mono``) the
+        frame's position through it must also agree with ``pose`` within ``mono_reuse_agreement``."""
         c = self.cfg
         if not (c.reuse_keyframes and c.relocalize and c.reuse_candidates > 0):
+            return None
+        if mono and c.mono_reuse_agreement <= 0:
             return None
         best: tuple[Keyframe, Relative] | None = None
         for kid in self.candidates(kf, pose):
@@ -65,6 +76,9 @@ class KeyframeReuse:
                 continue
             r = self.relpose.relative(old, frame, feats, False)
             if not self.reloc.verified(r) or left_keyframe(old, r, c):
+                continue
+            if mono and self.disagreement(old, r, pose) > c.mono_reuse_agreement:
+                self.stats["reuses_refused"] += 1
                 continue
             if best is None or r.num_inliers > best[1].num_inliers:
                 best = (old, r)
