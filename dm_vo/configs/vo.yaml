@@ -22,8 +22,9 @@
 #   a loop factor, so a revisited path adds no keyframes (needs relocalize); in monocular runs only when the
 #   frame's position through the old keyframe agrees with its position through the current one within
 #   mono_reuse_agreement of the keyframe policy's translation bound (0: no reuse in monocular runs).
-#   spread_corrections (monocular | all | off): the frames between two keyframes take the share of the later keyframe's final correction (local BA,
-#   pose graph) their time gives them, so the trajectory does not step at keyframes (docs/vo.md).
+#   spread_corrections (monocular | all | off): the frames between two keyframes take the share of the later
+#   keyframe's final correction (local BA, pose graph) their time gives them, so the trajectory does not step at
+#   keyframes (docs/vo.md).
 # two_view: essential matrix (method prosac|magsac|ransac on confidence-sorted matches, threshold in pixels,
 #   confidence-weighted refinement, rotation/planar degeneracy thresholds).
 # pnp: PnP RANSAC + LM against the keyframe's depth or triangulated points.
