@@ -49,7 +49,7 @@ from dm_vo.geometry.two_view import normalize_points
 from dm_vo.local_ba_config import LocalBAConfig
 from dm_vo.local_ba_icp import KeyframeICP
 from dm_vo.local_ba_landmarks import init_landmarks, project
-from dm_vo.tracks import build_tracks
+from dm_vo.tracks import build_tracks, select_tracks
 from dm_vo.types import CameraVelocity, Intrinsics
 
 VelocityOf = Callable[[], "CameraVelocity | None"]
@@ -183,9 +183,7 @@ class LocalBA:
         if tr.num_tracks == 0 or len(win) < 2:
             return None
         img, uv, trk = tr.image, tr.uv, tr.track
-        # Longest tracks first, at most max_landmarks of them.
-        views = tr.views()
-        keep_t = np.argsort(-views, kind="stable")[: cfg.max_landmarks]
+        keep_t = select_tracks(tr, cfg.max_landmarks, win, cfg.keyframe_landmarks)
         remap = np.full(tr.num_tracks, -1)
         remap[keep_t] = np.arange(len(keep_t))
         sel = remap[trk] >= 0
@@ -204,6 +202,10 @@ class LocalBA:
         order = {k: n for n, k in enumerate(sorted(set(img.tolist()) | set(win)))}
         counts = {int(k): int(c) for k, c in zip(*np.unique(img, return_counts=True))}
         opt = [k for k in win if counts.get(k, 0) >= cfg.min_observations]
+        # A window keyframe with fewer observations is left out of this solve: held fixed at its unrefined pose it
+        # would become the window's gauge, and every other keyframe would follow it.
+        seen = ~np.isin(img, [k for k in win if k not in opt])
+        img, uv, xn, uvu, z, trk = img[seen], uv[seen], xn[seen], uvu[seen], z[seen], trk[seen]
         fixed = sorted({int(k) for k in np.unique(img)} - set(opt), key=order.get)
         while not fixed and len(opt) > 1:
             fixed.append(opt.pop(0))

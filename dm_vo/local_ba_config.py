@@ -22,11 +22,20 @@ class LocalBAConfig:
     # xyz 6.56 -> 6.30 mm, held-out fr1 xyz 300-539 5.72 -> 4.67, 540-797 5.41 -> 4.39, seed-11 loop 13.2 -> 7.6,
     # bundled sample 4.28 -> 2.87; synthetic seed 3 3.44 -> 3.65; docs/vo.md)
     rgbd: bool = True
-    window: int = 8  # newest keyframes optimised (older ones that see their landmarks are held fixed)
+    window: int = 8  # newest keyframes optimised (older ones that see their landmarks are held fixed) ...
+    # ... in monocular runs this many instead (0: window). A wide monocular window keeps the early keyframes in the
+    # solve and the scale they set: session 30, SIFT, 40 gave TUM fr1 xyz seven draws 13.8 -> 10.1 mm mean and
+    # fr1/rpy every 3rd frame 44.7 -> 32.4 mm, but lost tracking on one of seven synthetic draws (408.7 mm) and
+    # raised the BA share of the loop on fr1 xyz 7 -> 12 % (docs/vo.md "A wide monocular window"): off by default
+    mono_window: int = 0
     cell_px: float = 2.0  # track grid cell (pixels)
     merge_px: float = 1.5  # keypoints of one image closer than this are one observation (detector-free jitter)
     min_views: int = 2
-    max_landmarks: int = 800  # longest tracks first (bounds the cost)
+    max_landmarks: int = 800  # longest tracks first (bounds the cost) ...
+    # ... and every window keyframe keeps at least this many of its own longest tracks (added beyond max_landmarks
+    # where the longest ones leave it fewer): otherwise a new keyframe, whose tracks are still short, gets too few
+    # observations in a wide window to be refined (0: longest first only)
+    keyframe_landmarks: int = 100
     kernel: str = "cauchy"  # cauchy | huber (cauchy: redescending, a wrong match inside the gates pulls less)
     kernel_k: float = 1.0  # on the whitened residual (sigma units)
     sigma_px: float = 1.0  # projection noise
@@ -96,8 +105,10 @@ class LocalBAConfig:
     track_icp_iterations: int = 4  # pose, a few millimetres off, where a keyframe pair starts centimetres off)
 
     RANGES: ClassVar[dict] = {  # checked by dm_vo.config_merge.merge_config
-        "window": at_least(2), "cell_px": POSITIVE, "merge_px": NON_NEGATIVE, "min_views": at_least(2),
-        "max_landmarks": at_least(1), "kernel": one_of("cauchy", "huber"), "kernel_k": POSITIVE, "sigma_px": POSITIVE,
+        "window": at_least(2), "mono_window": NON_NEGATIVE, "cell_px": POSITIVE, "merge_px": NON_NEGATIVE,
+        "min_views": at_least(2),
+        "max_landmarks": at_least(1), "keyframe_landmarks": NON_NEGATIVE, "kernel": one_of("cauchy", "huber"),
+        "kernel_k": POSITIVE, "sigma_px": POSITIVE,
         "blur_sigma_power": NON_NEGATIVE, "blur_sigma_max": at_least(1.0),
         "depth_sigma": POSITIVE, "icp_effective_points": POSITIVE, "icp_max_condition": above(1.0),
         "icp_kernel_k": POSITIVE, "icp_max_correction_m": POSITIVE, "icp_max_correction_deg": POSITIVE,
@@ -115,3 +126,9 @@ class LocalBAConfig:
         "track_icp_max_points": at_least(100), "track_icp_levels": at_least(1),
         "track_icp_iterations": at_least(1),
     }
+
+    def validate(self) -> str | None:
+        """The cross-field problem of these settings, or None (run by merge_config)."""
+        if self.mono_window == 1:
+            return "mono_window 1: must be 0 (the window's size) or at least 2"
+        return None

@@ -110,6 +110,33 @@ def build_tracks(
     return Tracks(obs_img[keep], obs_uv[keep], new_id[track_of[keep]].astype(np.int64), int(keep_t.sum()), refused)
 
 
+def select_tracks(tracks: Tracks, max_tracks: int, images: list[int], quota: int = 0) -> np.ndarray:
+    """Ids of the tracks a bounded solve keeps: the ``max_tracks`` longest (ties in id order), then, for each of
+    ``images`` these leave with fewer than ``quota`` observations, its own longest other tracks up to ``quota``.
+
+    Longest-first alone starves a new keyframe in a wide window: its tracks are still short while older keyframes
+    share long ones, so it would get too few observations to be refined. The top-up adds at most ``quota`` tracks
+    per image beyond ``max_tracks``. Returns int64 [<= max_tracks + quota * len(images)], the longest first, then
+    the top-ups image by image."""
+    views = tracks.views()
+    keep = np.argsort(-views, kind="stable")[: max(int(max_tracks), 0)]
+    if quota <= 0 or len(keep) == tracks.num_tracks:
+        return keep.astype(np.int64)
+    chosen = np.zeros(tracks.num_tracks, bool)
+    chosen[keep] = True
+    extra: list[np.ndarray] = []
+    for i in images:
+        own = tracks.track[tracks.image == i]
+        need = quota - int(np.count_nonzero(chosen[own]))
+        if need <= 0:
+            continue
+        cand = own[~chosen[own]]
+        cand = cand[np.argsort(-views[cand], kind="stable")][:need]
+        chosen[cand] = True
+        extra.append(cand)
+    return np.concatenate([keep, *extra]).astype(np.int64)
+
+
 def _greedy_union(a: list[int], b: list[int], img: list[int], n: int) -> tuple[np.ndarray, int]:
     """Union-find over observations joined by matches (a[k], b[k]), in order; a match that would put two
     observations of one image into one track is refused. Returns every observation's root and the refusals."""

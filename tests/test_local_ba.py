@@ -134,6 +134,31 @@ def test_twenty_percent_outliers_move_it_less_than_a_millimetre(depth):
     assert max_err(dirty, gt) < 1e-3
 
 
+def test_a_new_keyframe_with_only_short_tracks_keeps_its_share_of_the_landmarks():
+    """Longest tracks first (the landmark bound) leaves a keyframe that sees only new points (two-view tracks) too
+    few observations: it is left out of the solve (it used to be held fixed, 2.7 cm off, as the window's only fixed
+    pose, and the window followed it). keyframe_landmarks tops it up, so it is refined."""
+    gt, X, X_new = gt_poses(), scene(), scene(seed=5)
+    new = gt[-1] @ make_pose(np.eye(3), [0.08, 0.0, 0.02])
+    off = make_pose(cv2.Rodrigues(np.array([0.01, -0.01, 0.005]))[0], [0.02, -0.01, 0.015])
+    out = {}
+    for quota in (0, 100):
+        ba = make_ba(gt, X, True, config=LocalBAConfig(window=N_KF + 1, max_landmarks=100, keyframe_landmarks=quota))
+        ba.add_keyframe(N_KF, INTR, depth_map(new))
+        (ua, va), (ub, vb) = project(gt[-1], X_new), project(new, X_new)
+        ba.add_pair(N_KF - 1, N_KF, ua[va & vb], ub[va & vb])
+        start = perturbed(gt)
+        start[N_KF] = new @ off
+        out[quota] = ba.optimize(start)
+    starved = out[0]
+    assert N_KF not in starved.poses and N_KF not in starved.fixed and not np.any(starved.obs_image == N_KF)
+    assert max_err(starved, gt) < 1e-3
+    res = out[100]
+    assert np.count_nonzero(res.obs_image == N_KF) >= 60
+    assert np.linalg.norm(res.poses[N_KF][:3, 3] - new[:3, 3]) < 1e-3  # from 2.7 cm
+    assert max_err(res, gt + [new]) < 1e-3
+
+
 def _window_with_one_noisy_keyframe(sigma_scale: float, seed: int, noisy: int = 5) -> tuple[float, float]:
     """Keyframe ``noisy``'s keypoints are placed with 1 px noise (a blurred image), the others with 0.05 px; returns
     the largest position error of the other optimised keyframes and that keyframe's own error."""
@@ -463,3 +488,7 @@ def test_local_ba_config_is_checked():
         load_vo_config(None, {"local_ba": {"gate_shrink": 1.0}})  # the gate would never reach outlier_px
     with pytest.raises(DmVoError, match="track_reproj_px"):
         load_vo_config(None, {"local_ba": {"track_reproj_px": 0}})
+    with pytest.raises(DmVoError, match="mono_window"):
+        load_vo_config(None, {"local_ba": {"mono_window": 1}})
+    with pytest.raises(DmVoError, match="keyframe_landmarks"):
+        load_vo_config(None, {"local_ba": {"keyframe_landmarks": -1}})

@@ -1,5 +1,6 @@
 """dm_vo.tracking.local_ba_hook: sparse keyframe structure handed to the window and replaced by the refined landmarks,
-and the frames tracked against it rescaled with it (monocular); RGB-D tracking frames fused with their depth ICP."""
+and the frames tracked against it rescaled with it (monocular); RGB-D tracking frames fused with their depth ICP;
+monocular runs solve the wider mono_window."""
 
 from __future__ import annotations
 
@@ -171,3 +172,15 @@ def test_monocular_keyframes_hand_their_current_structure_to_the_ba():
         drive(fe, frames)
     assert fe.stats["local_ba_runs"] > 0 and len(found) >= fe.stats["local_ba_runs"]
     assert np.median(found) > 0.5
+
+
+@pytest.mark.parametrize("mono, mono_window, expected", [(True, 40, 40), (False, 40, 8), (True, 0, 8), (None, 40, 8)])
+def test_monocular_runs_solve_the_wider_mono_window(mono, mono_window, expected):
+    from dm_vo.graph import PoseGraph
+    from dm_vo.tracking.config import FrontendConfig
+    from dm_vo.tracking.timing import Timings
+
+    hook = LocalBAHook(LocalBAConfig(window=8, mono_window=mono_window), FrontendConfig(), PoseGraph(), lambda: 500.0,
+                       {}, Timings())
+    hook.set_mode(mono)
+    assert hook.ba.cfg.window == expected

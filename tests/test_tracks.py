@@ -1,11 +1,12 @@
-"""Multi-view tracks: union-find over grid cells recovers the true tracks; an injected wrong match is split off."""
+"""Multi-view tracks: union-find over grid cells recovers the true tracks; an injected wrong match is split off;
+the bounded selection keeps every window keyframe its share."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from dm_vo.tracks import build_tracks
+from dm_vo.tracks import Tracks, build_tracks, select_tracks
 
 N_PTS = 60
 
@@ -120,3 +121,40 @@ def test_empty_and_bad_input():
     assert build_tracks([(0, 1, np.zeros((0, 2)), np.zeros((0, 2)))]).num_tracks == 0
     with pytest.raises(ValueError, match="pair"):
         build_tracks([(0, 1, np.zeros((3, 2)), np.zeros((2, 2)))])
+
+
+def wide_window():
+    """Keyframes 0-5: 60 points tracked through images 0-4 (5 views each), and 40 others seen only by images 4
+    and 5 (2 views): the newest keyframe's tracks are all short, as after a turn."""
+    img, trk = [], []
+    for t in range(60):
+        img += [0, 1, 2, 3, 4]
+        trk += [t] * 5
+    for t in range(60, 100):
+        img += [4, 5]
+        trk += [t, t]
+    img, trk = np.array(img, np.int64), np.array(trk, np.int64)
+    return Tracks(img, np.zeros((len(img), 2)), trk, 100)
+
+
+def test_select_tracks_longest_first_starves_the_newest_keyframe_without_quota():
+    tr = wide_window()
+    keep = select_tracks(tr, 50, list(range(6)), quota=0)
+    assert len(keep) == 50 and (tr.views()[keep] == 5).all()
+    assert not np.isin(tr.track[tr.image == 5], keep).any()
+
+
+def test_select_tracks_tops_up_each_window_keyframe_to_its_quota():
+    tr = wide_window()
+    keep = select_tracks(tr, 50, list(range(6)), quota=25)
+    assert len(set(keep.tolist())) == len(keep) == 75  # 50 longest, then 25 of keyframe 5's own
+    assert (tr.views()[keep[:50]] == 5).all()
+    assert np.isin(tr.track[tr.image == 5], keep).sum() == 25
+    # a keyframe the longest tracks already cover gets nothing more; a quota above its tracks takes them all
+    assert len(select_tracks(tr, 50, [0, 1], quota=25)) == 50
+    assert np.isin(tr.track[tr.image == 5], select_tracks(tr, 50, [5], quota=1000)).sum() == 40
+
+
+def test_select_tracks_keeps_everything_under_the_bound():
+    tr = wide_window()
+    assert sorted(select_tracks(tr, 500, [5], quota=10).tolist()) == list(range(100))

@@ -138,14 +138,16 @@ loop_closure:
   options: {}
 # local_ba: sliding-window bundle adjustment after every new keyframe (dm_vo.local_ba, docs/vo.md "Local bundle
 #   adjustment"). The inlier matches of the keyframe edges become multi-view tracks (cell_px grid, merge_px: keypoints
-#   of one image this close are one observation); the newest `window` keyframes are optimised, the older ones that
-#   see their landmarks held fixed. Projection factors (sigma_px) and, with depth, range factors (depth_sigma x z^2 at
-#   depth z) under a robust kernel (cauchy|huber, kernel_k); gates from init_gate_px down to outlier_px (each solve
-#   at most max_iters Levenberg-Marquardt iterations, stopping at rel_error_tol); at most max_landmarks (longest tracks
-#   first). Monocular with a single fixed pose: its distance to the next keyframe is held (scale_sigma, relative).
-#   Results enter the pose graph as edges between consecutive keyframes, sigmas from the shared landmarks x
-#   edge_sigma_scale (mono_edge_sigma_scale in monocular runs). min_observations: a keyframe seen by fewer is not
-#   refined. enabled: on in every run; monocular / rgbd: on in monocular / RGB-D runs (the mode the first frame fixes)
+#   of one image this close are one observation); the newest `window` keyframes (`mono_window` in monocular runs; 0, the
+#   default: window) are optimised, the older ones that see their landmarks held fixed. Projection factors (sigma_px)
+#   and, with depth, range factors (depth_sigma x z^2 at depth z) under a robust kernel (cauchy|huber, kernel_k); gates
+#   from init_gate_px down to outlier_px (each solve at most max_iters Levenberg-Marquardt iterations, stopping at
+#   rel_error_tol); at most max_landmarks (longest tracks first), topped up so that every window keyframe keeps
+#   keyframe_landmarks of its own. Monocular with a single fixed pose: its distance to the next keyframe is held
+#   (scale_sigma, relative). Results enter the pose graph as edges between consecutive keyframes, sigmas from the shared
+#   landmarks x edge_sigma_scale (mono_edge_sigma_scale in monocular runs). min_observations: a window keyframe seen by
+#   fewer is left out of the solve.
+#   enabled: on in every run; monocular / rgbd: on in monocular / RGB-D runs (the mode the first frame fixes)
 #   even when enabled is false, with a matcher whose keypoints persist across pairs (sift, orb, xfeat; DeepMatcher
 #   with its default symmetric_anchor, which keeps a keyframe's keypoints on its token centres in every pair, not
 #   with matcher_options {symmetric_anchor: false}; docs/vo.md "DeepMatcher tracks"). Both default to true: off
@@ -182,10 +184,12 @@ local_ba:
   monocular: true
   rgbd: true
   window: 8
+  mono_window: 0
   cell_px: 2.0
   merge_px: 1.5
   min_views: 2
   max_landmarks: 800
+  keyframe_landmarks: 100
   kernel: cauchy
   kernel_k: 1.0
   sigma_px: 1.0

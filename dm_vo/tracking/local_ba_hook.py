@@ -33,6 +33,7 @@ class LocalBAHook:
     def __init__(self, cfg: LocalBAConfig, frontend: FrontendConfig, graph: PoseGraph, focal: Callable[[], float],
                  stats: dict[str, int], timings: Timings, monocular: bool | None = None, rgbd: bool | None = None):
         self.ba = LocalBA(cfg, (frontend.depth_min, frontend.depth_max))
+        self._ba_cfg = cfg
         self.on_in_mono = cfg.monocular if monocular is None else monocular  # BA in monocular runs
         self.on_in_rgbd = cfg.rgbd if rgbd is None else rgbd  # BA in RGB-D runs
         self.cfg = frontend
@@ -59,6 +60,8 @@ class LocalBAHook:
         ``local_ba.monocular`` / ``local_ba.rgbd`` (the frontend turns both off for a matcher whose keypoints change
         per pair)."""
         self.mono = bool(mono)
+        base = self._ba_cfg
+        self.ba.cfg = replace(base, window=base.mono_window) if self.mono and base.mono_window else base
         by_mode = self.on_in_mono if self.mono else (self.on_in_rgbd and mono is not None)
         self.active = self.ba.cfg.enabled or by_mode
         if self.active:
