@@ -25,8 +25,9 @@ class LocalBAConfig:
     window: int = 8  # newest keyframes optimised (older ones that see their landmarks are held fixed) ...
     # ... in monocular runs this many instead (0: window). A wide monocular window keeps the early keyframes in the
     # solve and the scale they set: session 30, SIFT, 40 gave TUM fr1 xyz seven draws 13.8 -> 10.1 mm mean and
-    # fr1/rpy every 3rd frame 44.7 -> 32.4 mm, but lost tracking on one of seven synthetic draws (408.7 mm) and
-    # raised the BA share of the loop on fr1 xyz 7 -> 12 % (docs/vo.md "A wide monocular window"): off by default
+    # fr1/rpy every 3rd frame 44.7 -> 32.4 mm, but seven synthetic draws got worse (median 14.9 -> 19.1 mm, one lost
+    # tracking: 408.7 mm) and the BA share of the loop on fr1 xyz rose 7 -> 12 % (docs/vo.md "A wide monocular
+    # window"): off by default
     mono_window: int = 0
     cell_px: float = 2.0  # track grid cell (pixels)
     merge_px: float = 1.5  # keypoints of one image closer than this are one observation (detector-free jitter)
