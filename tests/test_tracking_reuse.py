@@ -85,6 +85,7 @@ def test_disagreement_is_measured_against_the_keyframe_policy_bounds():
     old_pose = make_pose(np.eye(3), np.array([1.0, 2.0, 3.0]))
     stub = SimpleNamespace(cfg=cfg, graph=SimpleNamespace(pose=lambda kid: old_pose),
                            memory=SimpleNamespace(info={7: SimpleNamespace(median_depth=4.0)}))
+    stub._translation_fraction = lambda t, kid: KeyframeReuse._translation_fraction(stub, t, kid)
     old = SimpleNamespace(id=7, median_depth=1.0)
     T_kc = make_pose(rotation_about_axis([0, 1, 0], np.deg2rad(2.0)), np.array([0.0, 0.0, 0.5]))
     through_old = old_pose @ T_kc

@@ -44,7 +44,7 @@ class KeyframeReuse:
             if kid in self.memory.cache or kid == kf.id or not seg.connected(info.segment, seg.current):
                 continue
             T = invert_pose(self.graph.pose(kid)) @ pose  # the frame in the old keyframe's camera frame
-            d = float(np.linalg.norm(T[:3, 3])) / max(c.kf_translation_ratio * info.median_depth, 1e-9)
+            d = self._translation_fraction(T[:3, 3], kid)
             if d < 1.0 and rotation_angle_deg(T[:3, :3]) < c.kf_rotation_deg:
                 cands.append((d, kid))
         return [kid for _, kid in sorted(cands)[: c.reuse_candidates]]
@@ -54,8 +54,13 @@ class KeyframeReuse:
         current keyframe), as a fraction of the keyframe policy's translation bound (kf_translation_ratio x
         ``old``'s median depth). Rotation is left out: a rotation drift is what the loop factor corrects."""
         D = invert_pose(pose) @ self.graph.pose(old.id) @ r.T_kc
-        depth = self.memory.info[old.id].median_depth if old.id in self.memory.info else old.median_depth
-        return float(np.linalg.norm(D[:3, 3])) / max(self.cfg.kf_translation_ratio * depth, 1e-9)
+        return self._translation_fraction(D[:3, 3], old.id)
+
+    def _translation_fraction(self, t: np.ndarray, kf_id: int) -> float:
+        """|t| as a fraction of the keyframe policy's translation bound at keyframe ``kf_id`` (kf_translation_ratio x
+        its median depth as the memory records it)."""
+        bound = self.cfg.kf_translation_ratio * self.memory.info[kf_id].median_depth
+        return float(np.linalg.norm(t)) / max(bound, 1e-9)
 
     def reuse(self, frame: Frame, feats: Any, kf: Keyframe, rel: Relative,
               pose: np.ndarray, mono: bool = False) -> tuple[Keyframe, Relative] | None:
